@@ -1,0 +1,17 @@
+"""Bus layer: Zenoh sessions and the hand-off from Zenoh threads into asyncio. Knows wire, not features."""
+
+from daemon.bus.handoff import (
+    Received,
+    declare_loop_liveliness_subscriber,
+    declare_loop_subscriber,
+)
+from daemon.bus.session import open_session, session_scope, zenoh_config
+
+__all__ = [
+    "Received",
+    "declare_loop_liveliness_subscriber",
+    "declare_loop_subscriber",
+    "open_session",
+    "session_scope",
+    "zenoh_config",
+]

@@ -1,0 +1,43 @@
+"""Opening Zenoh sessions from :class:`BusConfig` (peer, client or router mode)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import zenoh
+
+from daemon.config.bus import BusConfig
+
+_log_initialised = False
+
+
+def zenoh_config(bus: BusConfig) -> zenoh.Config:
+    """Build a zenoh.Config: the optional JSON5 file first, then our keys on top."""
+    conf = zenoh.Config.from_file(bus.zenoh_config_file) if bus.zenoh_config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(bus.mode))
+    if bus.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(bus.connect))
+    if bus.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(bus.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    return conf
+
+
+def open_session(bus: BusConfig) -> zenoh.Session:
+    """Open a session; the caller closes it (or use :func:`session_scope`)."""
+    global _log_initialised
+    if not _log_initialised:
+        zenoh.init_log_from_env_or("error")
+        _log_initialised = True
+    return zenoh.open(zenoh_config(bus))
+
+
+@contextmanager
+def session_scope(bus: BusConfig) -> Iterator[zenoh.Session]:
+    session = open_session(bus)
+    try:
+        yield session
+    finally:
+        session.close()

@@ -1,0 +1,31 @@
+"""Zenoh deployment: mode, endpoints, scouting, key prefix."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from daemon.config.base import Section
+
+
+class BusConfig(Section):
+    mode: Literal["peer", "client", "router"] = Field(
+        "peer", description="Zenoh mode: peer (single machine, no router), client (to routers), router"
+    )
+    connect: list[str] = Field(
+        default_factory=list,
+        description="endpoints to connect to, e.g. tcp/192.168.1.10:7447 (routers in client mode)",
+    )
+    listen: list[str] = Field(
+        default_factory=list, description="endpoints to listen on, e.g. tcp/127.0.0.1:7447"
+    )
+    multicast_scouting: bool = Field(
+        True, description="discover peers/routers on the LAN by UDP multicast"
+    )
+    prefix: str = Field(
+        "intentd", min_length=1, pattern=r"^[^*$?#\s]+$", description="first chunks of every key expression"
+    )
+    zenoh_config_file: str | None = Field(
+        None, description="path to a full Zenoh JSON5 config (ACL, TLS); the keys above override it"
+    )

@@ -1,0 +1,71 @@
+"""The study's signal path: DSP, features, classifier, decision stage."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from daemon.config.base import Section
+
+
+class DspConfig(Section):
+    sfreq: float = Field(160.0, gt=0, le=10_000, description="model sampling rate in Hz (streams are resampled to it)")
+    band: tuple[float, float] = Field((5.0, 15.0), description="band-pass edges in Hz (low, high)")
+    order: int = Field(4, ge=1, le=10, description="Butterworth order of the causal band-pass")
+    derivative: bool = Field(True, description="use the time derivative x_t - x_{t-1}")
+
+    @model_validator(mode="after")
+    def _band_ok(self) -> DspConfig:
+        lo, hi = self.band
+        if not 0 < lo < hi < self.sfreq / 2:
+            raise ValueError(f"band {self.band} must satisfy 0 < low < high < sfreq/2 = {self.sfreq / 2}")
+        return self
+
+
+class FeatureConfig(Section):
+    window: int = Field(320, ge=16, le=16384, description="covariance window in samples (320 = 2 s at 160 Hz)")
+    kind: Literal["tangent", "covariance", "raw"] = Field(
+        "tangent", description="feature: tangent-space vector, covariance upper triangle, or raw window"
+    )
+    regularization: Literal["eps", "shrinkage", "none"] = Field(
+        "eps", description="eps: C + eps*trace(C)/n*I; shrinkage: (1-a)C + a*trace(C)/n*I"
+    )
+    eps: float = Field(1e-6, ge=0, le=1, description="relative ridge (fraction of the mean eigenvalue)")
+    shrinkage: float = Field(0.05, ge=0, le=1, description="shrinkage intensity a when regularization=shrinkage")
+    refresh_every: int = Field(
+        4096, ge=1, le=1_000_000, description="recompute the running sums exactly every N samples (drift control)"
+    )
+    train_stride: int = Field(
+        8, ge=1, le=1024, description="use every N-th window for training (neighbours are near duplicates)"
+    )
+
+
+class ClassifierConfig(Section):
+    kind: Literal["svm", "logreg", "mlp", "forest", "mdm"] = Field(
+        "svm", description="classifier: RBF-SVM (study), logistic regression, MLP, random forest, or MDM"
+    )
+    C: float = Field(1.0, gt=0, le=1e6, description="SVM / logistic-regression regularisation C")
+    gamma: float | Literal["scale"] = Field(
+        "scale", description="RBF gamma; 'scale' = 1 / (n_features * var(X))"
+    )
+    calibration_folds: int = Field(3, ge=2, le=20, description="folds of the sigmoid (Platt) calibration")
+    hidden: int = Field(64, ge=1, le=4096, description="MLP hidden units")
+    trees: int = Field(200, ge=1, le=5000, description="random forest: number of trees")
+    seed: int = Field(0, ge=0, description="random seed of training")
+
+
+class DecisionConfig(Section):
+    threshold: float = Field(0.6, ge=0.5, le=1.0, description="delta: act only when max p > delta")
+    queue: int = Field(16, ge=1, le=4096, description="q: number of last accepted predictions that vote")
+    majority: float = Field(
+        0.5, ge=0.5, lt=1.0, description="fraction of the queue a label must exceed to win the vote"
+    )
+    publish_every: int = Field(1, ge=1, le=1000, description="publish a decision every N chunks")
+
+
+class EngineConfig(Section):
+    dsp: DspConfig = Field(default_factory=DspConfig, description="signal processing")
+    features: FeatureConfig = Field(default_factory=FeatureConfig, description="covariance features")
+    classifier: ClassifierConfig = Field(default_factory=ClassifierConfig, description="classifier")
+    decision: DecisionConfig = Field(default_factory=DecisionConfig, description="decision stage")

@@ -1,0 +1,29 @@
+"""The long-running service: streams, models, status, systemd."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from daemon.config.base import Section
+
+
+class ServiceConfig(Section):
+    model_dir: str = Field("models", description="directory of model artifacts <stream>.npz / <subject>.npz")
+    default_model: str | None = Field(
+        None, description="model used when no per-stream/per-subject file exists (path)"
+    )
+    stale_after_s: float = Field(1.0, gt=0, le=3600, description="a stream with no chunk for this long is stale")
+    close_after_s: float = Field(30.0, gt=0, le=86400, description="a stale stream session is closed after this long")
+    status_hz: float = Field(1.0, gt=0, le=100, description="status messages per second per stream")
+    queue_chunks: int = Field(
+        1024, ge=1, le=1_000_000, description="bound of the per-stream chunk queue (excess is dropped and counted)"
+    )
+    watchdog: bool = Field(True, description="send WATCHDOG=1 to systemd when WATCHDOG_USEC is set")
+    blas_threads: int = Field(1, ge=1, le=256, description="BLAS threads of the live path (1: scale with processes)")
+    fast_mode: bool = Field(
+        False, description="float32 kernel evaluation (documented error bound, see docs/performance.md)"
+    )
+    daemon_id: str | None = Field(None, description="id of this daemon (liveliness token); default host-pid")
+    log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
