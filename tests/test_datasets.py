@@ -40,7 +40,7 @@ def test_s001r03_events_match_annotations() -> None:
     assert rec.channels[:3] == ["FC5", "FC3", "FC1"] and "C3" in rec.channels and "Cz" in rec.channels
     assert len(rec.events) == len(ann) == 30
     names = {"T0": "rest", "T1": "left", "T2": "right"}
-    for ev, onset, dur, desc in zip(rec.events, ann.onset, ann.duration, ann.description):
+    for ev, onset, dur, desc in zip(rec.events, ann.onset, ann.duration, ann.description, strict=True):
         assert ev.label == names[desc]
         assert ev.onset == round(onset * 160.0)
         assert ev.duration == round(dur * 160.0)

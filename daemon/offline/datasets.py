@@ -286,7 +286,7 @@ def _read_mne(path: Path, mapping: dict[str, str], *, standardize: bool) -> Reco
     onsets = raw.time_as_index(ann.onset, use_rounding=True, origin=ann.orig_time)
     events = [
         Event(int(on), int(round(dur * raw.info["sfreq"])), mapping[desc])
-        for on, dur, desc in zip(onsets, ann.duration, ann.description)
+        for on, dur, desc in zip(onsets, ann.duration, ann.description, strict=True)
         if desc in mapping and 0 <= on < data.shape[0]
     ]
     return Recording(data, raw.info["sfreq"], channels, events)
@@ -354,7 +354,7 @@ def load_npz(path: str | Path) -> Recording:
     if not len(labels) == len(onsets) == len(durations):
         raise FormatError(f"{path}: event arrays of different lengths")
     try:
-        events = [Event(o, d, str(lab)) for o, d, lab in zip(onsets, durations, labels)]
+        events = [Event(o, d, str(lab)) for o, d, lab in zip(onsets, durations, labels, strict=True)]
     except ValueError as exc:
         raise FormatError(f"{path}: {exc}") from exc
     return Recording(
