@@ -1,0 +1,106 @@
+"""Sliding-window sample covariance, updated incrementally (rank-one add/remove per sample).
+
+The covariance of the last ``W`` samples is ``(S2 - s1 s1^T / W) / W`` (centred, divided by W:
+pyriemann's ``scm``), with ``s1`` the sum and ``S2`` the sum of outer products over the window.
+Per chunk of B samples the sums after each sample are a cumulative sum of rank-two updates
+(B x n x n, vectorised), so the cost per sample is O(n^2). Drift control: every
+``refresh_every`` samples the sums are recomputed exactly from the ring buffer.
+Accumulators are float64 (float32 loses positive-definiteness at 64 channels).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def covariance_from_sums(s1: np.ndarray, s2: np.ndarray, count: int) -> np.ndarray:
+    """Centred sample covariance from window sums; s1 (..., n), s2 (..., n, n)."""
+    return (s2 - s1[..., :, None] * s1[..., None, :] / count) / count
+
+
+def window_covariance(x: np.ndarray) -> np.ndarray:
+    """Exact covariance of one window (W, n), computed directly (the reference)."""
+    xc = x - x.mean(axis=0)
+    return xc.T @ xc / x.shape[0]
+
+
+def regularize(cov: np.ndarray, method: str, eps: float, shrinkage: float) -> np.ndarray:
+    """``eps``: C + eps * tr(C)/n * I; ``shrinkage``: (1-a) C + a tr(C)/n I; ``none``: C."""
+    if method == "none":
+        return cov
+    n = cov.shape[-1]
+    mu = np.trace(cov, axis1=-2, axis2=-1)[..., None, None] / n
+    eye = np.eye(n)
+    if method == "eps":
+        return cov + eps * mu * eye
+    if method == "shrinkage":
+        return (1.0 - shrinkage) * cov + shrinkage * mu * eye
+    raise ValueError(f"unknown regularization {method!r}")
+
+
+class SlidingCovariance:
+    """Covariance of the last ``window`` samples after every new sample.
+
+    ``update(x)`` returns (B, n, n) covariances, one per input row, and a boolean mask of which
+    are complete (the window has been filled since start/reset).
+    """
+
+    def __init__(self, n_channels: int, window: int, refresh_every: int = 4096) -> None:
+        self.n = n_channels
+        self.window = window
+        self.refresh_every = refresh_every
+        self.reset()
+
+    def reset(self) -> None:
+        self._ring = np.zeros((self.window, self.n))
+        self._pos = 0  # ring index of the oldest sample (= where the next one goes)
+        self._filled = 0
+        self._s1 = np.zeros(self.n)
+        self._s2 = np.zeros((self.n, self.n))
+        self._since_refresh = 0
+
+    @property
+    def filled(self) -> int:
+        return self._filled
+
+    def window_samples(self) -> np.ndarray:
+        """The samples of the current window, oldest first (copy)."""
+        return np.roll(self._ring, -self._pos, axis=0)[self.window - self._filled :]
+
+    def _refresh(self) -> None:
+        x = self._ring
+        self._s1 = x.sum(axis=0)
+        self._s2 = x.T @ x
+        self._since_refresh = 0
+
+    def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=np.float64)
+        b = x.shape[0]
+        covs = np.empty((b, self.n, self.n))
+        complete = np.empty(b, dtype=bool)
+        start = 0
+        while start < b:
+            # Split so that a refresh happens exactly every refresh_every samples.
+            stop = min(b, start + self.refresh_every - self._since_refresh, start + self.window)
+            self._update_block(x[start:stop], covs[start:stop], complete[start:stop])
+            if self._since_refresh >= self.refresh_every:
+                self._refresh()
+            start = stop
+        return covs, complete
+
+    def _update_block(self, x: np.ndarray, out: np.ndarray, complete: np.ndarray) -> None:
+        b = x.shape[0]  # b <= window, so each ring slot is written at most once
+        slots = (self._pos + np.arange(b)) % self.window
+        old = self._ring[slots].copy()  # zeros while filling, so removal is a no-op then
+        self._ring[slots] = x
+        self._pos = (self._pos + b) % self.window
+        s1 = self._s1 + np.cumsum(x - old, axis=0)
+        d2 = np.einsum("bi,bj->bij", x, x) - np.einsum("bi,bj->bij", old, old)
+        s2 = self._s2 + np.cumsum(d2, axis=0)
+        self._s1, self._s2 = s1[-1].copy(), s2[-1].copy()
+        filled = self._filled + np.arange(1, b + 1)
+        self._filled = min(self.window, self._filled + b)
+        self._since_refresh += b
+        complete[:] = filled >= self.window
+        counts = np.minimum(filled, self.window)[:, None, None]
+        out[:] = (s2 - s1[:, :, None] * s1[:, None, :] / counts) / counts
