@@ -1,0 +1,72 @@
+"""Forward kinematics and Jacobians of the arm's TCP, on a private MjData.
+
+The controller plans on the *reference* joint state (the ruckig output), not on the simulated
+one, so kinematics runs on its own MjData: it never disturbs the simulation.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from adapters.robot.scene import SceneInfo
+
+
+class Kinematics:
+    """TCP pose and 6x7 geometric Jacobian (linear rows first) as functions of the 7 arm joints."""
+
+    def __init__(self, model: mujoco.MjModel, info: SceneInfo) -> None:
+        self.model = model
+        self.info = info
+        self._data = mujoco.MjData(model)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    def _set(self, q: np.ndarray) -> None:
+        self._data.qpos[self.info.qpos] = q
+        mujoco.mj_kinematics(self.model, self._data)
+
+    def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position (3,) and rotation matrix (3, 3) in the world frame."""
+        self._set(q)
+        s = self.info.tcp
+        return self._data.site_xpos[s].copy(), self._data.site_xmat[s].reshape(3, 3).copy()
+
+    def pose_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """TCP position, rotation and the 6x7 Jacobian [linear; angular] at ``q``."""
+        self._set(q)
+        mujoco.mj_comPos(self.model, self._data)  # mj_jacSite needs the com-based frames
+        mujoco.mj_jacSite(self.model, self._data, self._jacp, self._jacr, self.info.tcp)
+        jac = np.vstack((self._jacp[:, self.info.dof], self._jacr[:, self.info.dof]))
+        s = self.info.tcp
+        return self._data.site_xpos[s].copy(), self._data.site_xmat[s].reshape(3, 3).copy(), jac
+
+
+def rotation_error(r_target: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Rotation vector (world frame) that turns ``r`` into ``r_target``: log(R* R^T)."""
+    re = r_target @ r.T
+    cos = np.clip((np.trace(re) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    skew = np.array([re[2, 1] - re[1, 2], re[0, 2] - re[2, 0], re[1, 0] - re[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * skew
+    if np.pi - angle < 1e-6:
+        # Near 180 deg the skew part vanishes: take the axis from the symmetric part.
+        axis = np.sqrt(np.clip((np.diag(re) + 1.0) / 2.0, 0.0, None))
+        k = int(np.argmax(axis))
+        axis = np.sign(re[k] + re[:, k] + 1e-12) * axis
+        return angle * axis / np.linalg.norm(axis)
+    return angle / (2.0 * np.sin(angle)) * skew
+
+
+def damped_pinv_solve(jac: np.ndarray, xdot: np.ndarray, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """Damped least squares via SVD: qdot = sum s/(s^2 + l^2) v u^T xdot, and the null projector.
+
+    The projector I - V V^T is the exact one of the Jacobian's row space (the damped inverse's
+    J^# J is not a projector; using it would leak the posture term into the task space and leave
+    a steady-state error of millimetres).
+    """
+    u, s, vt = np.linalg.svd(jac, full_matrices=False)
+    qdot = vt.T @ ((s / (s * s + damping * damping)) * (u.T @ xdot))
+    null = np.eye(jac.shape[1]) - vt.T @ vt
+    return qdot, null
