@@ -141,14 +141,13 @@ class RobotSim:
         """Both finger pads touch the object (of ``side``, or either)."""
         sides = SIDES if side is None else (side,)
         d, pads = self.data, self.info.pads
+        if d.ncon == 0:
+            return False
+        g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
         for s in sides:
             g = self.info.object_geom[s]
-            touched = set()
-            for c in d.contact[: d.ncon]:
-                pair = {int(c.geom1), int(c.geom2)}
-                if g in pair:
-                    touched |= pair & {int(pads[0]), int(pads[1])}
-            if len(touched) == 2:
+            other = np.concatenate((g2[g1 == g], g1[g2 == g]))
+            if np.isin(pads, other).all():
                 return True
         return False
 

@@ -1,0 +1,79 @@
+"""Offscreen recording of a run: cheap state snapshots while running, frames rendered at save.
+
+Rendering in software (OSMesa) costs ~0.1-0.2 s per frame, far too slow to do inside a real-time
+control loop, so :class:`FrameRecorder` only copies ``qpos`` at ``fps`` frames per simulated
+second and renders them all in :meth:`save`. The GL backend is chosen by ``MUJOCO_GL`` (``egl``
+or ``osmesa``), which must be set before ``mujoco`` is first imported; ``intentd robot`` sets
+``osmesa`` when it is unset and there is no display.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import imageio.v3 as iio
+import mujoco
+import numpy as np
+
+from adapters.robot.scene import NAMES
+
+
+class FrameRecorder:
+    """Collect snapshots of a simulation and write them as GIF, MP4 or a folder of PNGs."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int = 480,
+        height: int = 360,
+        fps: float = 20.0,
+        camera: str = NAMES["camera"],
+        max_frames: int = 5000,
+    ) -> None:
+        self.model = model
+        self.width, self.height, self.fps = width, height, fps
+        self.camera = camera if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) >= 0 else -1
+        self.max_frames = max_frames
+        self.snapshots: list[np.ndarray] = []
+        self._next_t = 0.0
+
+    def capture(self, data: mujoco.MjData) -> bool:
+        """Store a snapshot if a frame is due at ``data.time``; True if one was stored."""
+        if data.time + 1e-9 < self._next_t or len(self.snapshots) >= self.max_frames:
+            return False
+        self.snapshots.append(data.qpos.copy())
+        self._next_t = data.time + 1.0 / self.fps
+        return True
+
+    def render(self) -> list[np.ndarray]:
+        """Render every snapshot (H x W x 3 uint8). Raises if no GL context can be created."""
+        data = mujoco.MjData(self.model)
+        renderer = mujoco.Renderer(self.model, self.height, self.width)
+        try:
+            frames = []
+            for qpos in self.snapshots:
+                data.qpos[:] = qpos
+                mujoco.mj_forward(self.model, data)
+                renderer.update_scene(data, camera=self.camera)
+                frames.append(renderer.render().copy())
+            return frames
+        finally:
+            renderer.close()
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``.gif``, ``.mp4`` (needs the imageio-ffmpeg package) or, otherwise, PNGs in a folder."""
+        p = Path(path)
+        frames = self.render()
+        if not frames:
+            raise ValueError("no frames were captured")
+        suffix = p.suffix.lower()
+        if suffix == ".gif":
+            # GIF frame durations are in milliseconds; loop=0 repeats forever.
+            iio.imwrite(p, np.stack(frames), extension=".gif", duration=1000.0 / self.fps, loop=0)
+        elif suffix in (".mp4", ".mkv", ".webm"):
+            iio.imwrite(p, np.stack(frames), fps=self.fps, codec="libx264" if suffix == ".mp4" else None)
+        else:
+            p.mkdir(parents=True, exist_ok=True)
+            for k, frame in enumerate(frames):
+                iio.imwrite(p / f"frame_{k:05d}.png", frame)
+        return p
