@@ -14,6 +14,7 @@ from daemon.offline.datasets import (
     FormatError,
     InvalidRequestError,
     Recording,
+    concatenate,
     load_eegmmidb,
     load_file,
     load_npz,
@@ -128,3 +129,15 @@ def test_recording_validation_and_crop() -> None:
         Event(-1, 0, "left")
     with pytest.raises(InvalidRequestError):
         rec.crop(60, 60)
+
+
+def test_concatenate_shifts_events_and_refuses_mismatches() -> None:
+    a = Recording(np.zeros((10, 2)), 100.0, ["C3", "C4"], [Event(2, 3, "left")], "S1", "a")
+    b = Recording(np.ones((5, 2)), 100.0, ["C3", "C4"], [Event(1, 2, "right")], "S1", "b")
+    ab = concatenate([a, b])
+    assert ab.n_samples == 15 and ab.events == [Event(2, 3, "left"), Event(11, 2, "right")]
+    assert (ab.subject, ab.source) == ("S1", "a+b")
+    with pytest.raises(InvalidRequestError, match="differ"):
+        concatenate([a, Recording(np.zeros((5, 2)), 160.0, ["C3", "C4"])])
+    with pytest.raises(InvalidRequestError):
+        concatenate([])

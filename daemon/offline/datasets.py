@@ -367,6 +367,37 @@ def load_npz(path: str | Path) -> Recording:
     )
 
 
+def concatenate(recordings: Sequence[Recording]) -> Recording:
+    """Join recordings of the same channels and rate end to end (events shifted accordingly).
+
+    Raises
+    ------
+    InvalidRequestError
+        No recordings, or recordings whose channels or rates differ.
+    """
+    if not recordings:
+        raise InvalidRequestError("nothing to concatenate")
+    first = recordings[0]
+    events: list[Event] = []
+    offset = 0
+    for rec in recordings:
+        if rec.channels != first.channels or rec.sfreq != first.sfreq:
+            raise InvalidRequestError(
+                f"cannot concatenate {rec.source or 'a recording'}: channels or rate differ from "
+                f"{first.source or 'the first recording'}"
+            )
+        events += [Event(e.onset + offset, e.duration, e.label) for e in rec.events]
+        offset += rec.n_samples
+    return Recording(
+        np.concatenate([r.data for r in recordings]),
+        first.sfreq,
+        first.channels,
+        events,
+        first.subject if all(r.subject == first.subject for r in recordings) else "",
+        "+".join(r.source for r in recordings),
+    )
+
+
 __all__ = [
     "EEGMMIDB_LR_RUNS",
     "EEGMMIDB_MAPPING",
@@ -377,6 +408,7 @@ __all__ = [
     "FormatError",
     "InvalidRequestError",
     "Recording",
+    "concatenate",
     "eegmmidb_path",
     "load_eegmmidb",
     "load_file",
