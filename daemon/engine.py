@@ -20,7 +20,7 @@ from daemon.dsp import SignalChain
 from daemon.features import SlidingCovariance, TangentSpace, regularize, upper
 from daemon.model import Model
 
-FLAT_RATIO = 1e-10  # a channel whose variance is below this fraction of the mean is flat
+FLAT_RATIO = 1e-6  # a channel whose variance is below this fraction of the mean is flat (dead)
 
 
 def make_chain(engine: EngineConfig, n_channels: int, fs_in: float) -> SignalChain:
@@ -207,8 +207,8 @@ class StreamEngine:
                     self.counters.abstain(out.reason)
                 decisions.append(out)
             probas.append(proba)
-            # Output j of this run depends on inputs up to the last one consumed.
-            index.append(np.full(len(y), b - 1))
+            # Newest input sample behind each output: exact at pass-through, else the run's last.
+            index.append(np.arange(a, b) if self.chain.resampler.passthrough else np.full(len(y), b - 1))
         return ChunkResult(
             proba=np.concatenate(probas) if probas else np.zeros((0, 2)),
             decisions=decisions,

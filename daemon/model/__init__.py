@@ -1,5 +1,12 @@
 """Model artifact: versioned, verified data (npz + JSON), never pickle."""
 
-from daemon.model.artifact import ArtifactError, Model, load_model, save_model, validate_model, with_id
+from daemon.model.artifact import (
+    ArtifactError,
+    Model,
+    load_model,
+    save_model,
+    validate_model,
+    with_id,
+)
 
 __all__ = ["ArtifactError", "Model", "load_model", "save_model", "validate_model", "with_id"]

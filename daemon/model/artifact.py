@@ -118,9 +118,12 @@ def load_model(path: str | Path) -> Model:
     if size > MAX_FILE_BYTES:
         raise ArtifactError(f"{p}: {size} bytes exceeds the {MAX_FILE_BYTES}-byte limit")
     try:
-        with np.load(p, allow_pickle=False) as npz:
+        raw = p.read_bytes()  # bounded above; parsing from memory leaks no file handle on errors
+        with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             contents = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except OSError as exc:
+        raise ArtifactError(f"{p}: cannot read model file: {exc}") from None
+    except (ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise ArtifactError(f"{p}: not a readable model file (truncated or not .npz): {exc}") from None
     return _from_contents(contents, str(p))
 

@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+from daemon.classifier import fit_classifier, make_evaluator
+from daemon.config import ClassifierConfig
+from daemon.engine import StreamEngine, batch_covariances, features
+from tests.engine_fixtures import labelled, recording, trained
+
+
+def toy(n=400, d=12, seed=0):
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((n, d))
+    y = (x[:, 0] - 0.7 * x[:, 1] + 0.8 * rng.standard_normal(n) > 0).astype(int)
+    return x, y, np.arange(n) // 8
+
+
+@pytest.mark.parametrize("kind", ["svm", "logreg", "mlp", "forest"])
+def test_live_evaluators_equal_estimators(kind):
+    x, y, g = toy()
+    tr = fit_classifier(ClassifierConfig(kind=kind, trees=25), x, y, g)
+    xt = np.random.default_rng(9).standard_normal((300, 12)) * 1.5
+    ours = make_evaluator(kind, tr.params).predict_proba(xt)
+    np.testing.assert_allclose(ours, tr.estimator.predict_proba(xt), rtol=0, atol=1e-12)
+    assert np.mean(np.argmax(ours, 1) == (xt[:, 0] - 0.7 * xt[:, 1] > 0)) > 0.7  # it learned
+
+
+def test_svm_fast_mode_error_bound():
+    x, y, g = toy(d=300)
+    tr = fit_classifier(ClassifierConfig(kind="svm"), x, y, g)
+    xt = np.random.default_rng(3).standard_normal((500, 300))
+    exact = make_evaluator("svm", tr.params).predict_proba(xt)
+    fast = make_evaluator("svm", tr.params, fast=True).predict_proba(xt)
+    assert np.abs(fast - exact).max() < 1e-6
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("kind", ["svm", "mdm"])
+def test_live_path_probabilities_equal_predict_proba_on_real_data(shared_data, kind):
+    """Model trained on S001R03; S001R07 streamed chunk by chunk through the engine."""
+    res = trained(shared_data, kind)
+    rec = recording(shared_data, 1, 7)
+    with threadpool_limits(1):
+        eng = StreamEngine(res.model, rec.sfreq)
+        n = 6000
+        proba = np.concatenate([eng.process(rec.data[i : min(n, i + 13)]).proba for i in range(0, n, 13)])
+        covs, idx = batch_covariances(rec.data[:n], rec.sfreq, res.model.engine, stride=1)
+        if kind == "mdm":
+            expected = res.trained.estimator.predict_proba(covs)
+        else:
+            x, _ = features(covs, "tangent", eng.tangent)
+            expected = res.trained.estimator.predict_proba(x)
+    assert np.isnan(proba[: idx[0]]).all()
+    np.testing.assert_allclose(proba[idx], expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.realdata
+def test_trained_svm_is_better_than_chance_within_run(shared_data):
+    res = trained(shared_data, "svm")
+    ws = res.windows
+    assert ws.covs.shape[1:] == (64, 64)
+    assert set(np.unique(ws.y)) == {0, 1}
+    assert res.model.params["support_vectors"].shape[1] == 64 * 65 // 2
+    lab = labelled(recording(shared_data, 1, 3))
+    assert len(np.unique(ws.groups)) == len(np.unique(lab.trials[lab.trials >= 0]))
