@@ -24,6 +24,7 @@ NAMES = {
     "joints": [f"joint{i}" for i in range(1, N_JOINTS + 1)],
     "servos": [f"servo{i}" for i in range(1, N_JOINTS + 1)],  # position actuators
     "feedforward": [f"ff{i}" for i in range(1, N_JOINTS + 1)],  # velocity actuators (optional)
+    "torque_ff": [f"tff{i}" for i in range(1, N_JOINTS + 1)],  # motor actuators (optional)
     "fingers": ["finger_left", "finger_right"],  # slide joints, 0 = closed
     "grip": ["grip_left", "grip_right"],  # finger position actuators
     "pads": ["finger_left_pad", "finger_right_pad"],  # finger geoms
@@ -77,12 +78,12 @@ def _arm_xml(cfg: RobotConfig) -> str:
         <body name="finger_left_body" pos="0 0.006 0.06" gravcomp="1">
           <joint name="finger_left" type="slide" axis="0 1 0" range="0 {FINGER_OPEN}" damping="5" armature="0.01"/>
           <geom name="finger_left_pad" type="box" size="0.012 0.006 0.03" mass="0.05" rgba="0.1 0.1 0.1 1"
-                friction="1.5 0.02 0.001" condim="4" solref="0.004 1"/>
+                friction="1.5 0.02 0.001" condim="4" solref="0.02 1"/>
         </body>
         <body name="finger_right_body" pos="0 -0.006 0.06" gravcomp="1">
           <joint name="finger_right" type="slide" axis="0 -1 0" range="0 {FINGER_OPEN}" damping="5" armature="0.01"/>
           <geom name="finger_right_pad" type="box" size="0.012 0.006 0.03" mass="0.05" rgba="0.1 0.1 0.1 1"
-                friction="1.5 0.02 0.001" condim="4" solref="0.004 1"/>
+                friction="1.5 0.02 0.001" condim="4" solref="0.02 1"/>
         </body>
       </body>"""
     arm = "".join(opened) + gripper + "</body>" * len(links)
@@ -95,10 +96,12 @@ def _arm_xml(cfg: RobotConfig) -> str:
         actuators.append(
             f'<velocity name="ff{n}" joint="joint{n}" kv="{_KV[i]}" ctrlrange="{-vmax[i]:.6f} {vmax[i]:.6f}"/>'
         )
+        # Torque feed-forward M(q) qdd_ref: with it the servo tracks the reference without lag.
+        actuators.append(f'<motor name="tff{n}" joint="joint{n}" ctrlrange="{-_TORQUE[i]} {_TORQUE[i]}"/>')
     f = cfg.gripper_force_n
     for side in ("left", "right"):
         actuators.append(
-            f'<position name="grip_{side}" joint="finger_{side}" kp="600" kv="8" '
+            f'<position name="grip_{side}" joint="finger_{side}" kp="300" kv="30" '
             f'inheritrange="1" forcerange="{-f} {f}"/>'
         )
     del half_obj
@@ -136,7 +139,7 @@ def build_scene_xml(cfg: RobotConfig) -> str:
   <worldbody>
     <light pos="0.5 0 3" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
     <light pos="-1 -1 2.5" dir="1 1 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
-    <camera name="overview" pos="0.55 -1.9 1.75" xyaxes="1 0 0 0 0.5 0.866" fovy="50"/>
+    <camera name="overview" pos="0.45 -2.1 2.0" xyaxes="1 0 0 0 0.55 0.835" fovy="50"/>
     <geom name="floor" type="plane" size="3 3 0.05" material="floor"/>
     <geom name="pedestal" type="cylinder" size="0.12 {TABLE_TOP / 2}" pos="0 0 {TABLE_TOP / 2}" rgba="0.3 0.3 0.35 1"/>
     <geom name="table" type="box" size="0.4 0.6 0.02" pos="0.6 0 {TABLE_TOP - 0.02}" material="wood"/>
@@ -173,6 +176,7 @@ class SceneInfo:
     dof: np.ndarray  # dof addresses of the 7 arm joints
     servo: np.ndarray  # actuator ids of the position servos
     feedforward: np.ndarray | None  # actuator ids of the velocity feed-forward, if present
+    torque_ff: np.ndarray | None  # actuator ids of the torque feed-forward, if present
     grip: np.ndarray  # actuator ids of the two finger servos
     finger_qpos: np.ndarray
     pads: np.ndarray  # geom ids of the finger pads
@@ -206,6 +210,7 @@ def load_model(cfg: RobotConfig) -> tuple[mujoco.MjModel, SceneInfo]:
     )
     joints = [_id(model, J, n) for n in NAMES["joints"]]
     ff_ids = [mujoco.mj_name2id(model, A, n) for n in NAMES["feedforward"]]
+    tff_ids = [mujoco.mj_name2id(model, A, n) for n in NAMES["torque_ff"]]
     fingers = [_id(model, J, n) for n in NAMES["fingers"]]
     objects = NAMES["objects"]
     obj_joint = {s: int(model.body_jntadr[_id(model, B, objects[s])]) for s in SIDES}
@@ -214,6 +219,7 @@ def load_model(cfg: RobotConfig) -> tuple[mujoco.MjModel, SceneInfo]:
         dof=np.array([model.jnt_dofadr[j] for j in joints]),
         servo=np.array([_id(model, A, n) for n in NAMES["servos"]]),
         feedforward=np.array(ff_ids) if all(i >= 0 for i in ff_ids) else None,
+        torque_ff=np.array(tff_ids) if all(i >= 0 for i in tff_ids) else None,
         grip=np.array([_id(model, A, n) for n in NAMES["grip"]]),
         finger_qpos=np.array([model.jnt_qposadr[j] for j in fingers]),
         pads=np.array([_id(model, G, n) for n in NAMES["pads"]]),

@@ -99,6 +99,8 @@ class RobotSim:
         self._events_seen = 0
         self._tcp_prev: np.ndarray | None = None
         self.tcp_speed = 0.0
+        self._acc = np.zeros(self.model.nv)
+        self._tau = np.zeros(self.model.nv)
         self._reset_world()
 
     # --- world --------------------------------------------------------------------------
@@ -220,6 +222,12 @@ class RobotSim:
         d.ctrl[i.servo] = self.traj.q
         if i.feedforward is not None:
             d.ctrl[i.feedforward] = self.traj.qd
+        if i.torque_ff is not None:
+            # M(q) qdd_ref from the mass matrix of the last step (gravity: gravcomp in the MJCF).
+            self._acc[:] = 0.0
+            self._acc[i.dof] = self.traj.qdd
+            mujoco.mj_mulM(self.model, d, self._tau, self._acc)
+            d.ctrl[i.torque_ff] = self._tau[i.dof]
         for _ in range(self.substeps):
             mujoco.mj_step(self.model, d)
         tcp = d.site_xpos[i.tcp]

@@ -116,7 +116,7 @@ class RobotConfig(Section):
     state_hz: float = Field(25.0, gt=0, le=200, description="robot state messages per second")
     record_width: int = Field(480, ge=64, le=1920, description="width of recorded frames, px")
     record_height: int = Field(360, ge=64, le=1080, description="height of recorded frames, px")
-    record_fps: float = Field(20.0, gt=0, le=60, description="frames per simulated second when recording")
+    record_fps: float = Field(15.0, gt=0, le=60, description="frames per simulated second when recording")
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:
