@@ -90,7 +90,7 @@ class RobotConfig(Section):
     )
     # --- controller ---------------------------------------------------------------------
     control_hz: Literal[500, 1000] = Field(500, description="control rate (ruckig cycle) in Hz")
-    physics_substeps: int = Field(1, ge=1, le=20, description="MuJoCo steps per control tick")
+    physics_substeps: int = Field(2, ge=1, le=20, description="MuJoCo steps per control tick (physics at control_hz * this)")
     attractor_gain: Six = Field(
         (3.0, 3.0, 3.0, 4.0, 4.0, 4.0),
         description="A = -diag(gain) of xdot = A (x - x*), 1/s; (x, y, z, rx, ry, rz)",
