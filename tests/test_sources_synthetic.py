@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+import threading
+import time
+
 import numpy as np
 import pytest
 from scipy import signal
 from threadpoolctl import threadpool_limits
 
+from adapters.sources.publisher import StreamPublisher
 from adapters.sources.synthetic import (
     EEGMMIDB_CHANNELS,
     CueProtocol,
@@ -14,7 +21,12 @@ from adapters.sources.synthetic import (
     SyntheticConfig,
     SyntheticEEG,
     SyntheticError,
+    stream_synthetic,
+    synthetic_stream_info,
 )
+from daemon.bus import open_session
+from daemon.config import BusConfig
+from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
 
 FS = 160.0
 
@@ -132,3 +144,79 @@ def test_classifier_learns_it_above_chance_below_perfect() -> None:
     print(f"synthetic held-out accuracy: {accuracy:.3f} on {len(cues) - n_train} trials")
     assert len(cues) - n_train >= 40
     assert 0.65 <= accuracy <= 0.97
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_streamed_over_zenoh_equals_the_block_with_cue_markers() -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusConfig(mode="client", connect=[ep], multicast_scouting=False)
+    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
+    src, dst = open_session(bus), open_session(bus)
+    lock = threading.Lock()
+    got: dict[str, list[bytes]] = {"eeg": [], "markers": []}
+
+    def on(sample) -> None:
+        with lock:
+            got[str(sample.key_expr).rsplit("/", 1)[1]].append(sample.payload.to_bytes())
+
+    sub = dst.declare_subscriber("intentd/syn/*", on)
+    try:
+        gen = SyntheticEEG(seed=4)
+        pub = StreamPublisher(src, "intentd", synthetic_stream_info(gen, "syn"))
+        try:
+            deadline = time.monotonic() + 10
+            while not pub.eeg_publisher.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.01)
+            n = stream_synthetic(gen, pub, chunk=20, speed=50.0, max_samples=2000, t_start=1000.0)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                with lock:
+                    if sum(decode_chunk(p).n_samples for p in got["eeg"]) >= 2000:
+                        break
+                time.sleep(0.02)
+        finally:
+            pub.close()
+        # A second program started later with the same seed sends exactly the same stream.
+        expected = SyntheticEEG(seed=4).generate(2000)
+        with lock:
+            chunks = [decode_chunk(p) for p in got["eeg"]]
+            markers = [decode_json(p, Marker) for p in got["markers"]]
+        assert n == 2000 and [c.seq for c in chunks] == list(range(0, 2000, 20))
+        np.testing.assert_array_equal(
+            np.concatenate([c.data for c in chunks]), expected.data.astype(np.float32)
+        )
+        assert chunks[3].t0 == 1000.0 + 60 / 160.0
+        assert [(m.label, m.seq) for m in markers] == [(e.label, e.onset) for e in expected.events]
+        assert all(m.t == 1000.0 + m.seq / 160.0 for m in markers)
+
+        # The CLI streams the same seed; a late joiner gets the description from the queryable.
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "daemon.cli", "synth", "--seed", "4", "--stream", "cli",
+             "--duration", "3", "--mode", "client", "--connect", ep],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            info = None
+            deadline = time.monotonic() + 30
+            while info is None and time.monotonic() < deadline and proc.poll() is None:
+                replies = [r.ok for r in dst.get("intentd/cli/info", timeout=1.0) if r.ok]
+                info = decode_json(replies[0].payload.to_bytes(), StreamInfo) if replies else None
+                time.sleep(0.05)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 0, err
+        assert "published 480 synthetic samples" in out
+        assert info is not None and info.channels == list(EEGMMIDB_CHANNELS) and info.sfreq == 160.0
+    finally:
+        sub.undeclare()
+        dst.close()
+        src.close()
+        router.close()

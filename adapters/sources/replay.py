@@ -1,8 +1,8 @@
 """Replay a :class:`Recording` as a live stream with its original timing.
 
-Chunks are paced by absolute deadlines computed from the sample index (chunk ``k`` is due when
-its last sample would have been acquired), so a late wake-up delays one chunk and never shifts
-the following ones: timing errors do not accumulate.
+Chunks are paced by absolute deadlines computed from the sample index (:class:`Pacer`; chunk
+``k`` is due when its last sample would have been acquired), so a late wake-up delays one chunk
+and never shifts the following ones: timing errors do not accumulate.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from adapters.sources.pacing import Pacer
 from adapters.sources.publisher import SourceError, StreamPublisher, make_stream_info
 from daemon.offline.datasets import Recording
 from daemon.wire import StreamInfo
@@ -81,9 +82,10 @@ def replay(
         raise SourceError("publisher description does not match the recording's channels/rate")
     if not 1 <= chunk <= MAX_SAMPLES:
         raise SourceError(f"chunk must be 1..{MAX_SAMPLES}, got {chunk}")
-    if not speed > 0 or speed != speed or speed == float("inf"):
+    if not 0 < speed < float("inf"):
         raise SourceError(f"speed must be a positive finite number, got {speed}")
     stop = stop or threading.Event()
+    pacer = Pacer(recording.sfreq, speed, stop)
     fs, n = recording.sfreq, recording.n_samples
     limit = float("inf") if max_samples is None else max_samples
     if limit < 1:
@@ -91,7 +93,6 @@ def replay(
     stats = ReplayStats()
     base_seq = publisher.seq
     t_unix0 = time.time() if t_start is None else t_start
-    wall0 = time.perf_counter()
     done = 0  # samples published so far in this replay
     while not stop.is_set() and done < limit:
         stats.passes += 1
@@ -100,13 +101,11 @@ def replay(
             b = min(a + chunk, n)
             if max_samples is not None:
                 b = min(b, a + max_samples - done)
-            # Due when its last sample exists; stop.wait sleeps but wakes at once on stop.
-            due = wall0 + (done + b - a) / (fs * speed)
-            delay = due - time.perf_counter()
-            if delay > 0 and stop.wait(delay):
+            # Due when its last sample exists (a device cannot send it earlier).
+            if not pacer.wait_for(done + b - a):
                 return stats
             seq = publisher.publish(recording.data[a:b], t_unix0 + done / fs)
-            late = time.perf_counter() - due
+            late = pacer.lateness(done + b - a)
             stats.max_late_s = max(stats.max_late_s, late)
             if len(stats.late_s) < 100_000:  # bounded: a looping replay runs for days
                 stats.late_s.append(late)

@@ -20,12 +20,18 @@ samples as generating the whole block at once.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal
 
 from daemon.offline.datasets import Event, Recording
+
+if TYPE_CHECKING:  # the generator itself needs no bus; only stream_synthetic does
+    from adapters.sources.publisher import StreamPublisher
+    from daemon.wire import StreamInfo
 
 #: The 64 EEGMMIDB channels (BCI2000 order) with standard 10-10 names.
 EEGMMIDB_CHANNELS: tuple[str, ...] = (
@@ -409,6 +415,84 @@ class SyntheticEEG:
         return x.T
 
 
+def synthetic_stream_info(gen: SyntheticEEG, stream: str, dtype: str = "float32") -> StreamInfo:
+    """The stream description of a synthetic source (microvolts)."""
+    from adapters.sources.publisher import make_stream_info
+
+    return make_stream_info(
+        stream, gen.channels, gen.sfreq, dtype=dtype, units="uV",
+        source=f"synthetic:seed={gen.seed}", subject=f"synthetic-{gen.seed}",
+    )
+
+
+def stream_synthetic(
+    gen: SyntheticEEG,
+    publisher: StreamPublisher,
+    *,
+    chunk: int = 16,
+    speed: float = 1.0,
+    stop: threading.Event | None = None,
+    max_samples: int | None = None,
+    t_start: float | None = None,
+) -> int:
+    """Publish ``gen`` in real time with its cue markers until ``stop`` (blocking).
+
+    Parameters
+    ----------
+    gen : SyntheticEEG
+        The generator; streaming continues from its current position.
+    publisher : adapters.sources.publisher.StreamPublisher
+        Built with :func:`synthetic_stream_info`.
+    chunk : int
+        Samples per chunk.
+    speed : float
+        Pace factor; source timestamps advance by ``1/sfreq`` per sample whatever the speed.
+    stop : threading.Event, optional
+        Set it to end after the current chunk.
+    max_samples : int, optional
+        End after this many samples.
+    t_start : float, optional
+        Source timestamp (Unix s) of the first sample; now by default.
+
+    Returns
+    -------
+    int
+        Samples published.
+
+    Notes
+    -----
+    A ``"rest"`` marker opens every rest period and a ``"left"``/``"right"`` marker every cue,
+    each published right after the chunk holding its sample, with ``seq`` = that sample.
+    """
+    import time
+
+    from adapters.sources.pacing import Pacer
+    from adapters.sources.publisher import SourceError
+
+    if not 1 <= chunk <= 65536:
+        raise SourceError(f"chunk must be 1..65536, got {chunk}")
+    try:
+        pacer = Pacer(gen.sfreq, speed, stop)
+    except ValueError as exc:
+        raise SourceError(str(exc)) from None
+    fs = gen.sfreq
+    t0 = time.time() if t_start is None else t_start
+    pos0, seq0 = gen.position, publisher.seq
+    done = 0
+    while max_samples is None or done < max_samples:
+        n = chunk if max_samples is None else min(chunk, max_samples - done)
+        if not pacer.wait_for(done + n):
+            break
+        a = gen.position
+        seq = publisher.publish(gen.read(n), t0 + done / fs)
+        for ev in gen.schedule.events(a, a + n):
+            s = seq + ev.onset
+            publisher.marker(ev.label, t0 + (s - seq0) / fs, s, ev.duration / fs)
+        done += n
+    assert gen.position == pos0 + done
+    return done
+
+
 __all__ = [
     "EEGMMIDB_CHANNELS",
     "CueProtocol",
@@ -419,4 +503,6 @@ __all__ = [
     "Trial",
     "electrode_positions",
     "gaussian_mixing",
+    "stream_synthetic",
+    "synthetic_stream_info",
 ]
