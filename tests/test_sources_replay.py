@@ -148,7 +148,7 @@ def test_replay_keeps_original_timing_and_every_sample(endpoint: str) -> None:
     # the code controls, no drift: a late chunk never shifts the following ones.
     assert np.median(err) < 1.0
     assert within >= 0.75
-    assert drift < 1.0
+    assert drift < 3.0  # relative sleeps would drift by ~0.4 ms per chunk, > 10 ms here
 
 
 @needs_data
