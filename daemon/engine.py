@@ -70,11 +70,13 @@ def batch_covariances(
             out.append(c[keep])
             idx.append(pos[keep])
             t += len(y)
-    f = engine.features
     covs = np.concatenate(out) if out else np.zeros((0, n, n))
-    return regularize(covs, f.regularization, f.eps, f.shrinkage), (
-        np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64)
-    )
+    return regularized(covs, engine), (np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64))
+
+
+def regularized(covs: np.ndarray, engine: EngineConfig) -> np.ndarray:
+    f = engine.features
+    return regularize(covs, f.regularization, f.eps, f.shrinkage)
 
 
 def degenerate(covs: np.ndarray) -> np.ndarray:
@@ -151,10 +153,14 @@ class StreamEngine:
         """New threshold/queue (config reload) without losing the signal state."""
         self.stage = DecisionStage(decision.threshold, decision.queue, decision.majority)
 
-    def predict_covs(self, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(K, n, n) regularised covariances -> (K, 2) proba, valid mask, flat mask."""
-        proba = np.full((len(covs), 2), np.nan)
-        flat = degenerate(covs)
+    def predict_covs(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K, n, n) window covariances -> (K, 2) proba, valid mask, flat mask.
+
+        Flat channels are judged before regularisation (the ridge would hide a dead electrode).
+        """
+        proba = np.full((len(raw), 2), np.nan)
+        flat = degenerate(raw)
+        covs = regularized(raw, self.engine)
         ok = ~flat
         if not ok.any():
             return proba, ok, flat
@@ -176,7 +182,6 @@ class StreamEngine:
     def process(self, x: np.ndarray) -> ChunkResult:
         x = np.asarray(x, dtype=np.float64)
         probas, decisions, index = [], [], []
-        f = self.engine.features
         for a, b, finite in finite_runs(x):
             if not finite:
                 self.counters.nonfinite_samples += b - a
@@ -186,7 +191,6 @@ class StreamEngine:
             if len(y) == 0:
                 continue
             covs, complete = self.cov.update(y)
-            covs = regularize(covs, f.regularization, f.eps, f.shrinkage)
             proba = np.full((len(y), 2), np.nan)
             good = np.zeros(len(y), dtype=bool)
             flat = np.zeros(len(y), dtype=bool)
