@@ -195,11 +195,18 @@ class RobotSim:
     def tick(self) -> None:
         """Advance one control period (all physics substeps)."""
         d, i = self.data, self.info
+        was_halted = self.halt is not None
         self.halt = self.safety.halt_reason(self.t)
         try:
             if self.halt is not None:
                 self.traj.brake()
             else:
+                if was_halted and self.traj.at_rest:
+                    # Resuming after a stop: if the arm was pushed away meanwhile, restart the
+                    # reference where the arm is (at rest) instead of snapping back to it.
+                    q_meas = d.qpos[i.qpos]
+                    if np.max(np.abs(self.traj.q - q_meas)) > self.cfg.tracking_error_soft_rad:
+                        self.traj.reset(q_meas.copy())
                 self.task_clock += self.dt
                 cmd = self.task.update(self._observe())
                 self._handle_events()
