@@ -101,6 +101,12 @@ class Rechunker:
         self._data, self._times = self._data[n_full:], self._times[n_full:]
         return out
 
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        """Take the samples still pending (fewer than ``chunk``) and their timestamps."""
+        data, times = self._data, self._times
+        self._data, self._times = self._data[:0], self._times[:0]
+        return data, times
+
     @property
     def pending(self) -> int:
         return int(self._data.shape[0])
