@@ -22,7 +22,13 @@ import zenoh
 from pylsl.util import LostError as LslLostError
 from pylsl.util import TimeoutError as LslTimeoutError
 
-from adapters.sources.publisher import Rechunker, SourceError, StreamPublisher, make_stream_info
+from adapters.sources.publisher import (
+    BridgeStats,
+    Rechunker,
+    SourceError,
+    StreamPublisher,
+    make_stream_info,
+)
 from daemon.wire import StreamInfo
 
 log = logging.getLogger(__name__)
@@ -120,15 +126,6 @@ def lsl_stream_info(channels: LslChannels, stream: str, info: pylsl.StreamInfo, 
         stream, channels.names, channels.sfreq, dtype="float32", units="uV",
         source=f"lsl:{info.name()}:{info.source_id()}", subject=subject,
     )
-
-
-@dataclass
-class BridgeStats:
-    """Counts of a bridge run."""
-
-    samples: int = 0
-    chunks: int = 0
-    markers: int = 0
 
 
 def run_lsl_bridge(

@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 import zlib
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -67,6 +68,15 @@ def chunk_bounds(n_samples: int, chunk: int) -> Iterator[tuple[int, int]]:
         raise ValueError("chunk must be >= 1")
     for start in range(0, n_samples, chunk):
         yield start, min(start + chunk, n_samples)
+
+
+@dataclass
+class BridgeStats:
+    """Counts of a device bridge run (LSL, BrainFlow)."""
+
+    samples: int = 0
+    chunks: int = 0
+    markers: int = 0
 
 
 class Rechunker:

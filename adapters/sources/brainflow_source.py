@@ -1,0 +1,209 @@
+"""BrainFlow -> Zenoh: any BrainFlow board (OpenBCI, Muse, ..., or the SYNTHETIC board) as a stream.
+
+EEG rows, their names and the sampling rate come from BrainFlow's board description; samples are
+microvolts (BrainFlow's unit for EEG). Each chunk's ``t0`` is the board's timestamp of its first
+sample (Unix time, BrainFlow's timestamp channel). Non-zero values of the marker channel
+(``BoardShim.insert_marker``) become markers on the sample that carries them.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+from brainflow.board_shim import BoardIds, BoardShim, BrainFlowError, BrainFlowInputParams
+
+from adapters.sources.publisher import (
+    BridgeStats,
+    Rechunker,
+    SourceError,
+    StreamPublisher,
+    make_stream_info,
+)
+from daemon.wire import StreamInfo
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BoardLayout:
+    """Where a board puts its EEG, timestamps and markers in the rows of ``get_board_data``."""
+
+    board_id: int
+    name: str
+    sfreq: float
+    eeg_rows: list[int]
+    eeg_names: list[str]
+    timestamp_row: int
+    marker_row: int | None
+
+
+def board_id_from_text(text: str) -> int:
+    """``"SYNTHETIC_BOARD"``, ``"synthetic"`` or ``"-1"`` -> the BrainFlow board id."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    key = text.strip().upper()
+    for candidate in (key, f"{key}_BOARD"):
+        if candidate in BoardIds.__members__:
+            return int(BoardIds[candidate].value)
+    raise SourceError(f"unknown BrainFlow board {text!r} (e.g. SYNTHETIC_BOARD, CYTON_BOARD, or a number)")
+
+
+def board_layout(board_id: int) -> BoardLayout:
+    """Read BrainFlow's description of ``board_id``.
+
+    Raises
+    ------
+    SourceError
+        Unknown board, or a board without EEG channels.
+    """
+    try:
+        descr = BoardShim.get_board_descr(board_id)
+        rows = list(BoardShim.get_eeg_channels(board_id))
+        sfreq = float(BoardShim.get_sampling_rate(board_id))
+        ts_row = int(BoardShim.get_timestamp_channel(board_id))
+    except BrainFlowError as exc:
+        raise SourceError(f"BrainFlow board {board_id}: {exc}") from None
+    if not rows:
+        raise SourceError(f"BrainFlow board {board_id} has no EEG channels")
+    try:
+        names = list(BoardShim.get_eeg_names(board_id))
+    except BrainFlowError:
+        names = []
+    if len(names) != len(rows) or len(set(names)) != len(names):
+        log.warning("board %s has no usable EEG names, using EEG<i>", descr.get("name", board_id))
+        names = [f"EEG{i + 1}" for i in range(len(rows))]
+    marker = descr.get("marker_channel")
+    return BoardLayout(board_id, str(descr.get("name", board_id)), sfreq, rows, names, ts_row,
+                       int(marker) if marker is not None else None)
+
+
+def brainflow_stream_info(layout: BoardLayout, stream: str, subject: str = "") -> StreamInfo:
+    """The wire description of a bridged board (float32 microvolts)."""
+    return make_stream_info(
+        stream, layout.eeg_names, layout.sfreq, dtype="float32", units="uV",
+        source=f"brainflow:{layout.name}", subject=subject,
+    )
+
+
+def marker_label(value: float, mapping: Mapping[str, str]) -> str:
+    """Label of a BrainFlow marker value: mapped (``"1"`` -> ``"left"``) or the number itself."""
+    key = f"{value:g}"
+    return mapping.get(key, key)
+
+
+def run_brainflow_bridge(
+    session: zenoh.Session,
+    prefix: str,
+    stream: str,
+    board_id: int = int(BoardIds.SYNTHETIC_BOARD.value),
+    params: BrainFlowInputParams | None = None,
+    *,
+    chunk: int = 16,
+    duration: float | None = None,
+    stop: threading.Event | None = None,
+    ready: threading.Event | None = None,
+    marker_map: Mapping[str, str] | None = None,
+    subject: str = "",
+    poll_s: float = 0.004,
+    on_board: Callable[[BoardShim], None] | None = None,
+    on_publisher: Callable[[StreamPublisher], None] | None = None,
+) -> BridgeStats:
+    """Stream a BrainFlow board to Zenoh until ``stop`` or ``duration`` (blocking).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Open session (kept open).
+    prefix, stream : str
+        Keys ``<prefix>/<stream>/{info,eeg,markers}``.
+    board_id : int
+        BrainFlow board id; the SYNTHETIC board (250 Hz, 16 EEG channels) by default.
+    params : BrainFlowInputParams, optional
+        Connection parameters (serial port, IP, MAC, file...).
+    chunk : int
+        Samples per published chunk; the rest is flushed at the end.
+    duration : float, optional
+        Seconds to run; until ``stop`` by default.
+    stop, ready : threading.Event, optional
+        Ends the bridge / is set once the board streams and the publisher is declared.
+    marker_map : dict, optional
+        Marker value as text (``"1"``) -> label; default ``1=left, 2=right, 3=rest``.
+    subject : str
+        Subject field of the description.
+    poll_s : float
+        Interval between reads of the board's ring buffer.
+    on_board, on_publisher : callable, optional
+        Called with the started board / declared publisher (e.g. to insert markers).
+
+    Returns
+    -------
+    BridgeStats
+
+    Raises
+    ------
+    SourceError
+        The board cannot be described, prepared or started.
+    """
+    layout = board_layout(board_id)
+    mapping = dict(marker_map) if marker_map is not None else {"1": "left", "2": "right", "3": "rest"}
+    stop = stop or threading.Event()
+    board = BoardShim(board_id, params or BrainFlowInputParams())
+    try:
+        board.prepare_session()
+        board.start_stream(45000)
+    except BrainFlowError as exc:
+        if board.is_prepared():
+            board.release_session()
+        raise SourceError(f"BrainFlow board {layout.name}: {exc}") from None
+    stats = BridgeStats()
+    rechunker = Rechunker(len(layout.eeg_rows), chunk)
+    waiting: list[tuple[str, float, int]] = []  # markers whose sample is not yet published
+    end = None if duration is None else time.monotonic() + duration
+    publisher = StreamPublisher(session, prefix, brainflow_stream_info(layout, stream, subject))
+    try:
+        if on_board:
+            on_board(board)
+        if on_publisher:
+            on_publisher(publisher)
+        if ready:
+            ready.set()
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            data = board.get_board_data()  # takes everything buffered so far
+            if data.shape[1]:
+                first = stats.samples  # stream index of data[:, 0]
+                samples = data[layout.eeg_rows].T
+                for block, t0 in rechunker.push(samples, data[layout.timestamp_row]):
+                    publisher.publish(block, t0)
+                    stats.chunks += 1
+                stats.samples += data.shape[1]
+                if layout.marker_row is not None:
+                    for k in np.flatnonzero(data[layout.marker_row]):
+                        label = marker_label(float(data[layout.marker_row, k]), mapping)
+                        waiting.append((label, float(data[layout.timestamp_row, k]), first + int(k)))
+            # A marker goes out once its sample is in a published chunk, so a receiver has it.
+            while waiting and waiting[0][2] < publisher.seq:
+                publisher.marker(*waiting.pop(0))
+                stats.markers += 1
+            stop.wait(poll_s)
+        if rechunker.pending:
+            block, times = rechunker.flush()
+            publisher.publish(block, times[0])
+            stats.chunks += 1
+        for marker in waiting:
+            publisher.marker(*marker)
+            stats.markers += 1
+    finally:
+        publisher.close()
+        try:
+            board.stop_stream()
+        finally:
+            board.release_session()
+    return stats
