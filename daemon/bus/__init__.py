@@ -4,6 +4,7 @@ from daemon.bus.handoff import (
     Received,
     declare_loop_liveliness_subscriber,
     declare_loop_subscriber,
+    query_to_loop,
 )
 from daemon.bus.session import open_session, session_scope, zenoh_config
 
@@ -12,6 +13,7 @@ __all__ = [
     "declare_loop_liveliness_subscriber",
     "declare_loop_subscriber",
     "open_session",
+    "query_to_loop",
     "session_scope",
     "zenoh_config",
 ]

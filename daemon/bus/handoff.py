@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -24,6 +25,7 @@ class Received:
     encoding: str
     attachment: bytes | None
     kind: str  # "put" or "delete"
+    received: float = 0.0  # wall-clock time (s) when Zenoh handed the sample over
 
 
 def to_received(sample: zenoh.Sample) -> Received:
@@ -34,6 +36,7 @@ def to_received(sample: zenoh.Sample) -> Received:
         encoding=str(sample.encoding),
         attachment=attachment.to_bytes() if attachment is not None else None,
         kind="delete" if sample.kind == zenoh.SampleKind.DELETE else "put",
+        received=time.time(),
     )
 
 
@@ -72,3 +75,23 @@ def declare_loop_liveliness_subscriber(
     return session.liveliness().declare_subscriber(
         key_expr, loop_callback(loop, deliver), history=history
     )
+
+
+def query_to_loop(
+    session: zenoh.Session,
+    selector: str,
+    loop: asyncio.AbstractEventLoop,
+    deliver: Callable[[Received], None],
+    timeout: float = 2.0,
+) -> None:
+    """Send a ``get`` whose successful replies are delivered on ``loop`` (never blocks)."""
+
+    def on_reply(reply: zenoh.Reply) -> None:
+        ok = reply.ok
+        if ok is None:
+            return
+        item = to_received(ok)
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(deliver, item)
+
+    session.get(selector, on_reply, timeout=timeout)

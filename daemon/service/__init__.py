@@ -1,0 +1,1 @@
+"""The service layer: asyncio orchestration of stream sessions, config, reload, status, systemd."""

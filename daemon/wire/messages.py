@@ -116,6 +116,7 @@ class Status(_Message):
     latency_ms: dict[str, float | None] = Field(default_factory=dict)
     model_id: str = ""
     error: str | None = None
+    last_rejection: str | None = None
     t: float = 0.0
 
 

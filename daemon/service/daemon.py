@@ -1,0 +1,334 @@
+"""The asyncio service: EEG streams in over Zenoh, decisions and status out.
+
+Zenoh callbacks (foreign threads) only copy bytes and hand them to the loop; on the loop a
+chunk is decoded and queued per stream (bounded, overflow counted); one processing task
+serves the streams round-robin, one chunk at a time, yielding between chunks so that timers
+(status, staleness, watchdog) keep their pace.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+from threadpoolctl import threadpool_limits
+
+from daemon.bus import (
+    Received,
+    declare_loop_subscriber,
+    open_session,
+    query_to_loop,
+)
+from daemon.config import ConfigError, IntentdConfig, load_config
+from daemon.service.models import ModelRegistry
+from daemon.service.stream_session import StreamSession
+from daemon.service.systemd import Notifier
+from daemon.wire import EegChunk, StreamInfo, WireError, decode_chunk, decode_json
+from daemon.wire.keys import (
+    daemon_token_key,
+    decision_key,
+    info_key,
+    status_key,
+    stream_of,
+)
+
+log = logging.getLogger("intentd.service")
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+@dataclass
+class StreamSlot:
+    """A stream's session plus its bus objects and pending chunks."""
+
+    session: StreamSession
+    decision_pub: zenoh.Publisher
+    status_pub: zenoh.Publisher
+    pending: deque[tuple[EegChunk, float]] = field(default_factory=deque)
+    last_query: float = 0.0
+    stale_since: float | None = None
+
+
+class IntentService:
+    """Long-running daemon. ``await run(stop)`` until ``stop`` is set (or SIGTERM/SIGINT)."""
+
+    def __init__(
+        self,
+        cfg: IntentdConfig,
+        config_path: str | Path | None = None,
+        session: zenoh.Session | None = None,
+        base_dir: Path | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.config_path = Path(config_path) if config_path else None
+        self.base_dir = base_dir or (self.config_path.parent if self.config_path else Path.cwd())
+        self._external_session = session
+        self.zsession: zenoh.Session | None = session
+        self.daemon_id = cfg.service.daemon_id or f"{socket.gethostname()}-{os.getpid()}"
+        self.models = ModelRegistry(cfg.service, self.base_dir)
+        self.streams: dict[str, StreamSlot] = {}
+        self.unroutable = 0  # payloads on keys that name no valid stream, or over max_streams
+        self.reloads = {"ok": 0, "refused": 0}
+        self.notifier = Notifier()
+        self._wake = asyncio.Event()
+        self._stop: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.ready = asyncio.Event()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event | None = None, install_signals: bool = False) -> int:
+        self._loop = asyncio.get_running_loop()
+        self._stop = stop or asyncio.Event()
+        if install_signals:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._loop.add_signal_handler(sig, self._stop.set)
+            self._loop.add_signal_handler(signal.SIGHUP, self.reload)
+        with threadpool_limits(self.cfg.service.blas_threads):
+            return await self._serve()
+
+    async def _serve(self) -> int:
+        assert self._loop is not None and self._stop is not None
+        prefix = self.cfg.bus.prefix
+        if self.zsession is None:
+            self.zsession = open_session(self.cfg.bus)
+        z = self.zsession
+        subs = [
+            declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg),
+            declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info),
+        ]
+        token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
+        # Ask every source that is already running for its description (late join).
+        query_to_loop(z, f"{prefix}/*/info", self._loop, self._on_info)
+        tasks = [
+            asyncio.create_task(self._process_loop(), name="process"),
+            asyncio.create_task(self._status_loop(), name="status"),
+        ]
+        if self.notifier.watchdog_interval and self.cfg.service.watchdog:
+            tasks.append(asyncio.create_task(self._watchdog_loop(), name="watchdog"))
+        self.notifier.notify("READY=1", f"STATUS=serving {prefix}/*/eeg as {self.daemon_id}")
+        log.info("intentd %s ready: %s mode, prefix %s", self.daemon_id, self.cfg.bus.mode, prefix)
+        self.ready.set()
+        try:
+            await self._stop.wait()
+        finally:
+            self.notifier.notify("STOPPING=1")
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            for s in subs:
+                s.undeclare()
+            token.undeclare()
+            for name in list(self.streams):
+                self._close_stream(name)
+            if self._external_session is None:
+                z.close()
+            self.notifier.close()
+            log.info("intentd %s stopped", self.daemon_id)
+        return 0
+
+    def stop(self) -> None:
+        if self._stop is not None:
+            self._stop.set()
+
+    # -- inputs (on the loop) -----------------------------------------------------------------
+    def _slot(self, stream: str) -> StreamSlot | None:
+        slot = self.streams.get(stream)
+        if slot is not None:
+            return slot
+        if len(self.streams) >= self.cfg.service.max_streams:
+            self.unroutable += 1
+            return None
+        assert self.zsession is not None
+        prefix = self.cfg.bus.prefix
+        model, reason = self.models.resolve(stream)
+        sess = StreamSession(
+            stream, model, self.cfg.engine.decision, self.daemon_id,
+            fast=self.cfg.service.fast_mode, publish_every=self.cfg.engine.decision.publish_every,
+        )
+        if reason:
+            sess.error = reason
+        slot = StreamSlot(
+            sess,
+            self.zsession.declare_publisher(decision_key(prefix, stream), encoding=JSON),
+            self.zsession.declare_publisher(status_key(prefix, stream), encoding=JSON),
+        )
+        self.streams[stream] = slot
+        log.info("stream %s appeared (%s)", stream, model.model_id[:19] if model else reason)
+        return slot
+
+    def _on_info(self, item: Received) -> None:
+        stream = stream_of(item.key, self.cfg.bus.prefix)
+        if stream is None or item.kind != "put":
+            self.unroutable += stream is None
+            return
+        slot = self._slot(stream)
+        if slot is None:
+            return
+        sess = slot.session
+        try:
+            info = decode_json(item.payload, StreamInfo)
+        except WireError as exc:
+            sess.reject(f"info_{exc.kind}")
+            sess.last_rejection = f"stream description refused: {exc}"
+            log.warning("%s: %s", stream, sess.last_rejection)
+            return
+        if info.stream != stream:
+            sess.reject("info_value")
+            sess.last_rejection = f"description names stream {info.stream!r} but came on {item.key}"
+            return
+        if info.subject and sess.model is None:
+            model, reason = self.models.resolve(stream, info.subject)
+            if model is not None:
+                sess.set_model(model)
+        sess.on_info(info)
+
+    def _on_eeg(self, item: Received) -> None:
+        stream = stream_of(item.key, self.cfg.bus.prefix)
+        if stream is None:
+            self.unroutable += 1
+            return
+        slot = self._slot(stream)
+        if slot is None:
+            return
+        sess = slot.session
+        try:
+            chunk = decode_chunk(item.payload)
+        except WireError as exc:
+            sess.reject(exc.kind)
+            sess.last_rejection = f"EEG chunk refused: {exc}"
+            return
+        info = sess.info
+        if info is None or chunk.desc_id != info.desc_id:
+            # Joined late, or the description changed: ask the source (at most once a second).
+            now = time.monotonic()
+            if now - slot.last_query > 1.0:
+                slot.last_query = now
+                assert self._loop is not None and self.zsession is not None
+                query_to_loop(self.zsession, info_key(self.cfg.bus.prefix, stream), self._loop, self._on_info)
+        if len(slot.pending) >= self.cfg.service.queue_chunks:
+            sess.reject("overflow", chunk.n_samples)
+            return
+        slot.pending.append((chunk, item.received))
+        self._wake.set()
+
+    # -- processing --------------------------------------------------------------------------
+    async def _process_loop(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            busy = True
+            while busy:
+                busy = False
+                for name, slot in list(self.streams.items()):
+                    if not slot.pending:
+                        continue
+                    busy = True
+                    chunk, received = slot.pending.popleft()
+                    self._process(name, slot, chunk, received)
+                    await asyncio.sleep(0)
+
+    def _process(self, name: str, slot: StreamSlot, chunk: EegChunk, received: float) -> None:
+        sess = slot.session
+        try:
+            out = sess.on_chunk(chunk, received)
+        except Exception as exc:  # never let one stream's fault stop the service
+            log.exception("%s: chunk processing failed", name)
+            sess.reject("internal")
+            sess.last_rejection = f"internal error: {exc!r}"
+            if sess.engine is not None:
+                sess.engine.reset()
+            return
+        if out is None or out.decision is None:
+            return
+        decision = out.decision.model_copy(update={"t_published": time.time()})
+        slot.decision_pub.put(decision.encode())
+        sess.latency.add(decision.t_published - received)
+
+    # -- timers ------------------------------------------------------------------------------
+    async def _status_loop(self) -> None:
+        period = 1.0 / self.cfg.service.status_hz
+        while True:
+            await asyncio.sleep(period)
+            self.publish_status()
+
+    def publish_status(self) -> None:
+        now = time.time()
+        svc = self.cfg.service
+        for name, slot in list(self.streams.items()):
+            sess = slot.session
+            last = sess.last_chunk_time
+            if last is not None and now - last > svc.stale_after_s:
+                if not sess.stale:
+                    log.info("stream %s is stale (no chunk for %.1f s)", name, now - last)
+                sess.stale = True
+                if now - last > svc.close_after_s:
+                    slot.status_pub.put(sess.status(now).encode())
+                    self._close_stream(name)
+                    continue
+            slot.status_pub.put(sess.status(now).encode())
+
+    async def _watchdog_loop(self) -> None:
+        assert self.notifier.watchdog_interval is not None
+        while True:
+            self.notifier.notify("WATCHDOG=1")
+            await asyncio.sleep(self.notifier.watchdog_interval)
+
+    def _close_stream(self, name: str) -> None:
+        slot = self.streams.pop(name, None)
+        if slot is None:
+            return
+        slot.decision_pub.undeclare()
+        slot.status_pub.undeclare()
+        log.info("stream %s closed", name)
+
+    # -- reload ------------------------------------------------------------------------------
+    def reload(self) -> bool:
+        """SIGHUP: re-read the config and models; anything invalid is refused, the old kept."""
+        self.notifier.notify("RELOADING=1", f"MONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        try:
+            ok = self._reload()
+        finally:
+            self.notifier.notify("READY=1")
+        self.reloads["ok" if ok else "refused"] += 1
+        return ok
+
+    def _reload(self) -> bool:
+        cfg = self.cfg
+        if self.config_path is not None:
+            try:
+                cfg = load_config(self.config_path)
+            except ConfigError as exc:
+                log.error("reload refused, keeping the running configuration: %s", exc)
+                return False
+            if cfg.bus != self.cfg.bus:
+                log.warning("bus settings changed: they take effect on restart only")
+                cfg = cfg.model_copy(update={"bus": self.cfg.bus})
+        registry = ModelRegistry(cfg.service, self.base_dir)
+        registry._cache = self.models._cache  # unchanged files are not re-read
+        all_ok = True
+        for name, slot in self.streams.items():
+            sess = slot.session
+            subject = sess.info.subject if sess.info else ""
+            model, reason = registry.resolve(name, subject)
+            if model is None:
+                if sess.model is not None:
+                    log.error("%s: new model refused (%s); keeping %s", name, reason, sess.model.model_id[:19])
+                    sess.last_rejection = f"model refused on reload: {reason}"
+                    all_ok = False
+                continue
+            sess.set_decision(cfg.engine.decision, cfg.engine.decision.publish_every)
+            if sess.model is None or model.model_id != sess.model.model_id:
+                sess.set_model(model)
+                log.info("%s: now served by %s", name, model.model_id[:19])
+        self.cfg, self.models = cfg, registry
+        return all_ok

@@ -1,0 +1,226 @@
+"""One EEG stream inside the daemon: description, channel map, sequence bookkeeping, engine.
+
+No Zenoh and no asyncio here: the service feeds decoded wire messages in and publishes what
+comes out; the offline evaluation drives the very same object. Every sample that is not used
+is counted under a reason; no decision is made from corrupt data, and after a gap the window
+refills before predictions resume.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.config.engine import DecisionConfig
+from daemon.decision import DecisionOutput
+from daemon.engine import StreamEngine
+from daemon.model import Model
+from daemon.service.channels import ChannelMismatch, channel_map
+from daemon.service.latency import LatencyWindow
+from daemon.wire import Decision, EegChunk, Status, StreamInfo
+from daemon.wire.eeg import DTYPE_NAMES
+
+
+@dataclass(frozen=True)
+class ChunkOutcome:
+    """What one chunk produced: the decision to publish (or None) and all per-sample outputs."""
+
+    decision: Decision | None
+    proba: np.ndarray  # (m, 2) per model-rate sample, NaN where abstaining
+    outputs: list[DecisionOutput]
+
+
+class StreamSession:
+    """State of one stream. Call :meth:`on_info` with descriptions and :meth:`on_chunk` with chunks."""
+
+    def __init__(
+        self,
+        stream: str,
+        model: Model | None,
+        decision: DecisionConfig,
+        daemon_id: str = "",
+        fast: bool = False,
+        publish_every: int = 1,
+    ) -> None:
+        self.stream = stream
+        self.model = model
+        self.decision_cfg = decision
+        self.daemon_id = daemon_id
+        self.fast = fast
+        self.publish_every = publish_every
+        self.info: StreamInfo | None = None
+        self.engine: StreamEngine | None = None
+        self.columns: np.ndarray | None = None
+        self.error: str | None = None if model is not None else "no model for this stream"
+        self.expected_seq: int | None = None
+        self._gaps: deque[tuple[int, int]] = deque(maxlen=64)  # skipped [a, b) ranges
+        self.samples_in = 0
+        self.dropped: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.gaps = 0
+        self.decisions = 0
+        self.chunks = 0
+        self.latency = LatencyWindow()
+        self.last_chunk_time: float | None = None
+        self.stale = False
+        self.last_rejection: str | None = None
+
+    # -- description and model -------------------------------------------------------------
+    def on_info(self, info: StreamInfo) -> None:
+        """A (new) description: rebuild the channel map and engine when it changed."""
+        if self.info is not None and info.desc_id == self.info.desc_id and self.engine is not None:
+            return
+        changed = self.info is not None
+        self.info = info
+        self._build()
+        if changed:
+            self.expected_seq = None  # a new description restarts the stream
+
+    def set_model(self, model: Model) -> None:
+        """Hot swap (reload). Signal state is kept when the DSP/feature settings are the same."""
+        old = self.engine
+        self.model = model
+        if old is not None and self.info is not None and old.model.engine.dsp == model.engine.dsp \
+                and old.model.engine.features == model.engine.features \
+                and old.model.channels == model.channels:
+            self.engine = StreamEngine(model, self.info.sfreq, self.decision_cfg, fast=self.fast)
+            # Buffered samples survive; the vote queue starts afresh (votes were the old model's).
+            self.engine.chain, self.engine.cov = old.chain, old.cov
+            self.error = None
+            return
+        self.error = None
+        self._build()
+
+    def set_decision(self, decision: DecisionConfig, publish_every: int) -> None:
+        self.decision_cfg = decision
+        self.publish_every = publish_every
+        if self.engine is not None:
+            self.engine.replace_decision(decision)
+
+    def _build(self) -> None:
+        self.engine, self.columns = None, None
+        if self.model is None:
+            self.error = "no model for this stream"
+            return
+        if self.info is None:
+            return
+        try:
+            self.columns = channel_map(self.info.channels, self.model.channels)
+        except ChannelMismatch as exc:
+            self.error = str(exc)
+            return
+        self.engine = StreamEngine(self.model, self.info.sfreq, self.decision_cfg, fast=self.fast)
+        self.error = None
+
+    # -- samples ---------------------------------------------------------------------------
+    def reject(self, reason: str, n_samples: int = 0) -> None:
+        """Count a refused chunk (and its samples) under ``reason``."""
+        self.rejected[reason] += 1
+        if n_samples:
+            self.dropped[reason] += n_samples
+
+    def _drop(self, reason: str, n: int) -> None:
+        if n > 0:
+            self.dropped[reason] += n
+
+    def on_chunk(self, chunk: EegChunk, received: float, now: float | None = None) -> ChunkOutcome | None:
+        """Process one decoded chunk; ``received``/``now`` are wall-clock seconds (for latency)."""
+        n = chunk.n_samples
+        self.last_chunk_time = received
+        self.stale = False
+        info = self.info
+        if info is None:
+            self.reject("no_description", n)
+            return None
+        if chunk.desc_id != info.desc_id:
+            self.reject("description", n)
+            return None
+        if chunk.n_channels != len(info.channels):
+            self.reject("channels", n)
+            return None
+        if DTYPE_NAMES[info.dtype] != _dtype_code(chunk):
+            self.reject("dtype", n)
+            return None
+        if self.engine is None or self.columns is None:
+            self.reject("no_model" if self.model is None else "channel_mismatch", n)
+            return None
+        data = chunk.data
+        seq = chunk.seq
+        if self.expected_seq is not None and seq != self.expected_seq:
+            if seq > self.expected_seq:
+                self.gaps += 1
+                self._drop("gap", seq - self.expected_seq)
+                self._gaps.append((self.expected_seq, seq))
+                self.engine.reset()
+            else:
+                overlap = min(n, self.expected_seq - seq)
+                late = any(a <= seq < b for a, b in self._gaps)
+                self._drop("reordered" if late else "duplicate", overlap)
+                if overlap == n:
+                    return None
+                data, seq = data[overlap:], seq + overlap
+        self.expected_seq = seq + len(data)
+        self.samples_in += len(data)
+        self.chunks += 1
+        x = data[:, self.columns].astype(np.float64) * info.to_microvolts
+        before = self.engine.counters.nonfinite_samples
+        result = self.engine.process(x)
+        self._drop("nonfinite", self.engine.counters.nonfinite_samples - before)
+        if result.n == 0:
+            return ChunkOutcome(None, result.proba, result.decisions)
+        decision = None
+        if self.chunks % self.publish_every == 0:
+            last = result.decisions[-1]
+            i = int(result.index[-1])
+            t_pub = received if now is None else now
+            decision = Decision(
+                stream=self.stream,
+                label=last.label,
+                p_left=last.p_left,
+                p_right=last.p_right,
+                reason=last.reason,
+                votes_left=last.votes_left,
+                votes_right=last.votes_right,
+                seq=seq + i,
+                t_source=chunk.t0 + (i + (len(chunk.data) - len(data))) / info.sfreq,
+                t_published=t_pub,
+                model_id=self.model.model_id if self.model else "",
+                daemon=self.daemon_id,
+            )
+            self.decisions += 1
+        return ChunkOutcome(decision, result.proba, result.decisions)
+
+    # -- status ----------------------------------------------------------------------------
+    def status(self, t: float) -> Status:
+        if self.error:
+            state = "error"
+        elif self.info is None:
+            state = "waiting_info"
+        elif self.stale:
+            state = "stale"
+        else:
+            state = "running"
+        counters = self.engine.counters if self.engine else None
+        return Status(
+            stream=self.stream,
+            state=state,
+            samples_in=self.samples_in,
+            samples_dropped=dict(self.dropped),
+            chunks_rejected=dict(self.rejected),
+            gaps=self.gaps,
+            predictions=counters.predictions if counters else 0,
+            decisions=self.decisions,
+            abstained=dict(counters.abstained) if counters else {},
+            latency_ms=self.latency.percentiles_ms(),
+            model_id=self.model.model_id if self.model else "",
+            error=self.error,
+            last_rejection=self.last_rejection,
+            t=t if math.isfinite(t) else 0.0,
+        )
+
+
+def _dtype_code(chunk: EegChunk) -> int:
+    return {"<f4": 1, "<f8": 2, "<i2": 3, "<i4": 4}[chunk.data.dtype.str]
