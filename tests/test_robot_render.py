@@ -1,0 +1,116 @@
+"""Offscreen rendering (real OSMesa/EGL) and the one-command demo."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+RENDER_SCRIPT = r"""
+import os, sys
+os.environ["MUJOCO_GL"] = sys.argv[1]
+from pathlib import Path
+from adapters.robot.demo import make_decision
+from adapters.robot.render import FrameRecorder
+from adapters.robot.sim import RobotSim
+from daemon.config import RobotConfig
+
+out = Path(sys.argv[2])
+sim = RobotSim(RobotConfig(require_liveliness=False))
+rec = FrameRecorder(sim.model, 160, 120, fps=5.0)
+sim.handle_decision(make_decision("left", sim.wall_clock(), 1).encode())
+for k in range(int(1.0 / sim.dt)):
+    if k % 50 == 0:
+        sim.handle_decision(make_decision("left", sim.wall_clock(), k).encode())
+    sim.tick()
+    rec.capture(sim.data)
+try:
+    rec.render()
+except Exception as exc:  # no GL backend on this machine
+    print(f"NOGL {type(exc).__name__}: {exc}")
+    sys.exit(3)
+rec.save(out / "run.gif")
+rec.save(out / "frames")
+print(len(rec.snapshots))
+"""
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL" and not k.startswith("INTENTD__")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.update(extra)
+    return env
+
+
+def test_renders_frames_offscreen(tmp_path):
+    reasons = []
+    for backend in ("osmesa", "egl"):
+        proc = subprocess.run(
+            [sys.executable, "-c", RENDER_SCRIPT, backend, str(tmp_path)],
+            capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT,
+        )
+        if proc.returncode == 0:
+            break
+        if proc.returncode != 3:
+            pytest.fail(f"rendering with {backend} crashed:\n{proc.stdout}\n{proc.stderr}")
+        reasons.append(f"{backend}: {proc.stdout.strip()}")
+    else:
+        pytest.skip("no GL backend can be created (install libosmesa6 or libegl1): " + "; ".join(reasons))
+    n = int(proc.stdout.strip().splitlines()[-1])
+    assert n == 5
+    pngs = sorted((tmp_path / "frames").glob("frame_*.png"))
+    assert len(pngs) == n
+    frames = [iio.imread(p) for p in pngs]
+    assert frames[0].shape == (120, 160, 3)
+    assert all(f.std() > 10 for f in frames)  # a scene, not a blank buffer
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the arm moved
+    gif = iio.imread(tmp_path / "run.gif", index=None)
+    assert gif.shape[0] == n
+
+
+def test_demo_cli_without_recording(tmp_path):
+    from daemon.cli import main
+
+    summary = tmp_path / "summary.json"
+    assert main(["robot", "--demo-fetch", "right", "--summary", str(summary), "--log-level", "warning"]) == 0
+    data = json.loads(summary.read_text())
+    assert [(f["side"], f["outcome"]) for f in data["fetches"]] == [("right", "delivered")]
+
+
+def test_demo_cli_refuses_bad_sides(capsys):
+    from daemon.cli import main
+
+    assert main(["robot", "--demo-fetch", "up"]) == 2
+    assert "left/right" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_one_command_left_right_recording(tmp_path):
+    """The README command, at a small frame size to keep CI time down."""
+    out = tmp_path / "fetch.gif"
+    env = _env(
+        MUJOCO_GL="osmesa",
+        INTENTD__ROBOT__RECORD_WIDTH="160",
+        INTENTD__ROBOT__RECORD_HEIGHT="120",
+        INTENTD__ROBOT__RECORD_FPS="4",
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "daemon.cli", "robot", "--demo-fetch", "left,right", "--record", str(out),
+         "--log-level", "warning"],
+        capture_output=True, text=True, timeout=600, env=env, cwd=ROOT,
+    )
+    if proc.returncode != 0 and "gl" in proc.stderr.lower() and not out.exists():
+        pytest.skip(f"no GL backend: {proc.stderr.strip().splitlines()[-1]}")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert [(f["side"], f["outcome"]) for f in summary["fetches"]] == [("left", "delivered"), ("right", "delivered")]
+    gif = iio.imread(out, index=None)
+    assert gif.shape[1:] == (120, 160, 3) and gif.shape[0] > 50
