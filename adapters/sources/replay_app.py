@@ -33,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", default="3,7,11", help="comma-separated runs (default 3,7,11)")
     parser.add_argument("--data-path", default="../shared/data", help="dataset root (MNE layout)")
     parser.add_argument(
-        "--mapping", default="T0=rest,T1=left,T2=right",
-        help="annotation=label pairs for files (default T0=rest,T1=left,T2=right)",
+        "--mapping", default=None,
+        help="annotation=label pairs for EDF/BDF/FIF files (default T0=rest,T1=left,T2=right)",
     )
     parser.add_argument("--speed", type=positive_float, default=1.0, help="pace factor (2 = twice as fast)")
     parser.add_argument("--loop", action="store_true", help="start again at the end")

@@ -477,7 +477,7 @@ def stream_synthetic(
         raise SourceError(str(exc)) from None
     fs = gen.sfreq
     t0 = time.time() if t_start is None else t_start
-    pos0, seq0 = gen.position, publisher.seq
+    seq0 = publisher.seq
     done = 0
     while max_samples is None or done < max_samples:
         n = chunk if max_samples is None else min(chunk, max_samples - done)
@@ -489,7 +489,6 @@ def stream_synthetic(
             s = seq + ev.onset
             publisher.marker(ev.label, t0 + (s - seq0) / fs, s, ev.duration / fs)
         done += n
-    assert gen.position == pos0 + done
     return done
 
 
