@@ -1,0 +1,88 @@
+"""The daemon as a real process: SIGTERM during streaming exits 0 within 2 s; SIGHUP reloads."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from daemon.bus import open_session
+from daemon.model import save_model
+from daemon.wire import encode_chunk
+from tests.conftest import free_port
+from tests.service_fixtures import client_bus, router_bus
+from tests.tiny_model import CHANNELS, synthetic, tiny_model
+
+DATA = synthetic(seed=4).data
+
+
+def start_daemon(tmp_path, port):
+    cfg = {"bus": client_bus(port).model_dump(), "service": {"model_dir": str(tmp_path), "log_level": "info"}}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    return subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", str(tmp_path / "config.yaml")],
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def wait_line(proc, text, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"{text!r} not seen in daemon output: {''.join(lines)}")
+
+
+def test_sigterm_during_streaming_and_sighup(tmp_path):
+    save_model(tiny_model(), tmp_path / "proc.npz")
+    port = free_port()
+    router = open_session(router_bus(port))
+    client = open_session(client_bus(port))
+    got = []
+    sub = client.declare_subscriber("intentd/proc/decision", lambda s: got.append(json.loads(s.payload.to_bytes())))
+    proc = start_daemon(tmp_path, port)
+    try:
+        wait_line(proc, "ready")
+        time.sleep(0.5)
+        desc = {"version": 1, "type": "stream_info", "stream": "proc", "channels": list(CHANNELS),
+                "sfreq": 160.0, "dtype": "float32", "desc_id": 1}
+        client.put("intentd/proc/info", json.dumps(desc).encode())
+        time.sleep(0.2)
+        for i in range(0, 960, 32):
+            client.put("intentd/proc/eeg", encode_chunk(DATA[i : i + 32], i, i / 160.0, 1))
+            time.sleep(0.01)
+        time.sleep(0.5)
+        assert len(got) == 30
+        # SIGHUP with a corrupt model: refused, the daemon keeps running and deciding.
+        (tmp_path / "proc.npz").write_bytes(b"corrupt")
+        proc.send_signal(signal.SIGHUP)
+        wait_line(proc, "new model refused")
+        client.put("intentd/proc/eeg", encode_chunk(DATA[960:992], 960, 6.0, 1))
+        time.sleep(0.5)
+        assert len(got) == 31 and proc.poll() is None
+        # SIGHUP with a good model: swapped.
+        save_model(tiny_model("logreg"), tmp_path / "proc.npz")
+        proc.send_signal(signal.SIGHUP)
+        wait_line(proc, "now served by")
+        # SIGTERM while chunks keep arriving.
+        for i in range(992, 1600, 32):
+            client.put("intentd/proc/eeg", encode_chunk(DATA[i : i + 32], i, i / 160.0, 1))
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=5)
+        elapsed = time.monotonic() - t0
+        assert code == 0 and elapsed < 2.0, (code, elapsed)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+        sub.undeclare()
+        client.close()
+        router.close()

@@ -1,0 +1,38 @@
+"""A small 8-channel model trained on synthetic class-dependent data (no real EEG needed)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from daemon.config import parse_config
+from daemon.model import Model
+from daemon.training import LabelledData, fit_model
+
+CHANNELS = ("C3", "C4", "CZ", "FC3", "FC4", "CP3", "CP4", "PZ")
+
+
+def synthetic(n_trials: int = 24, seed: int = 0, sfreq: float = 160.0) -> LabelledData:
+    """Trials of 3 s separated by 2 s rest; left trials boost channel 1, right channel 0."""
+    rng = np.random.default_rng(seed)
+    trial, rest = int(3 * sfreq), int(2 * sfreq)
+    total = n_trials * (trial + rest) + rest
+    t = np.arange(total) / sfreq
+    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    labels = np.full(total, -1, np.int8)
+    trials = np.full(total, -1, np.int64)
+    for k in range(n_trials):
+        a = rest + k * (trial + rest)
+        side = k % 2
+        mu = np.sin(2 * np.pi * 10 * t[a : a + trial]) * 12.0
+        x[a : a + trial, 1 - side] += mu
+        labels[a : a + trial] = side
+        trials[a : a + trial] = k
+    return LabelledData(x, sfreq, CHANNELS, labels, trials)
+
+
+@lru_cache(maxsize=2)
+def tiny_model(kind: str = "svm") -> Model:
+    engine = parse_config({"engine": {"features": {"train_stride": 8}, "classifier": {"kind": kind}}}, {}).engine
+    return fit_model([synthetic()], engine, {"dataset": "synthetic-test"}).model
