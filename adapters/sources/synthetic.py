@@ -70,8 +70,12 @@ class CueProtocol:
 
     def __post_init__(self) -> None:
         lo, hi = self.rest_s
-        if not (self.lead_in_s >= 0 and 0.5 <= lo <= hi and self.action_s >= 0.5):
-            raise SyntheticError(f"invalid protocol timing {self}")
+        if not self.lead_in_s >= 0:
+            raise SyntheticError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
+        if not 0.5 <= lo <= hi:
+            raise SyntheticError(f"rest_s must be (min, max) with 0.5 <= min <= max, got {self.rest_s}")
+        if not self.action_s >= 0.5:
+            raise SyntheticError(f"action_s must be >= 0.5 s, got {self.action_s}")
         if self.balance_block < 2 or self.balance_block % 2:
             raise SyntheticError("balance_block must be an even number >= 2")
 
