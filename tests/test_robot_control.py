@@ -8,7 +8,7 @@ import pytest
 from adapters.robot.controller import joint_limits
 from adapters.robot.kinematics import damped_pinv_solve, rotation_error
 from adapters.robot.trajectory import JointTrajectory, limit_velocity
-from tests.robot_fixtures import feed, fetch, live_sim, robot_config
+from tests.robot_fixtures import feed, live_sim, robot_config
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -141,8 +141,12 @@ def test_windup_guard_and_fault_stop_on_a_blocked_arm():
 
 def test_deterministic():
     def run():
-        sim = live_sim(telemetry=False)
-        return fetch(sim, "left"), sim.q()
+        sim = live_sim()
+        feed(sim, "left", 1.0)
+        feed(sim, "none", 3.0)  # through reach, descend and into the grasp
+        return sim.telemetry.arrays(), sim.task.phase
 
-    (r1, q1), (r2, q2) = run(), run()
-    assert r1 == r2 and np.array_equal(q1, q2)
+    (a1, p1), (a2, p2) = run(), run()
+    assert p1 == p2 and p1 in ("grasp", "lift")
+    for key in ("q_ref", "q", "tcp"):
+        assert np.array_equal(a1[key], a2[key])
