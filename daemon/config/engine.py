@@ -25,8 +25,8 @@ class DspConfig(Section):
 
 class FeatureConfig(Section):
     window: int = Field(320, ge=16, le=16384, description="covariance window in samples (320 = 2 s at 160 Hz)")
-    kind: Literal["tangent", "covariance", "raw"] = Field(
-        "tangent", description="feature: tangent-space vector, covariance upper triangle, or raw window"
+    kind: Literal["tangent", "covariance"] = Field(
+        "tangent", description="feature: tangent-space vector, or the covariance's upper triangle"
     )
     regularization: Literal["eps", "shrinkage", "none"] = Field(
         "eps", description="eps: C + eps*trace(C)/n*I; shrinkage: (1-a)C + a*trace(C)/n*I"
