@@ -235,12 +235,19 @@ def _raised(x: np.ndarray) -> np.ndarray:
 class _Rhythm:
     """White noise through a 2nd-order band-pass, unit variance, state carried across blocks."""
 
-    def __init__(self, freqs: np.ndarray, half_width: float, sfreq: float) -> None:
-        self.sos = [signal.butter(2, [f - half_width, f + half_width], "bandpass", fs=sfreq, output="sos") for f in freqs]
+    def __init__(
+        self, freqs: np.ndarray, half_width: float, sfreq: float, rng: np.random.Generator | None = None
+    ) -> None:
+        self.sos = [
+            signal.butter(2, [f - half_width, f + half_width], "bandpass", fs=sfreq, output="sos")
+            for f in freqs
+        ]
         impulse = np.zeros(int(20 * sfreq))
         impulse[0] = 1.0
         self.gain = np.array([1 / np.sqrt((signal.sosfilt(s, impulse) ** 2).sum()) for s in self.sos])
         self.zi = [np.zeros((s.shape[0], 2)) for s in self.sos]
+        if rng is not None:  # start in steady state, not from silence: run 4 s of noise first
+            self(rng.normal(size=(len(freqs), int(4 * sfreq))))
 
     def __call__(self, white: np.ndarray) -> np.ndarray:
         out = np.empty_like(white)
@@ -296,9 +303,9 @@ class SyntheticEEG:
         mu_f = layout.uniform(10.0, 12.0, 2)
         beta_f = layout.uniform(19.0, 24.0, 2)
         alpha_f = np.repeat(layout.uniform(9.0, 10.5), 2) + layout.uniform(-0.3, 0.3, 2)
-        self._mu = _Rhythm(mu_f, 1.0, fs)
-        self._beta = _Rhythm(beta_f, 2.0, fs)
-        self._alpha = _Rhythm(alpha_f, 1.0, fs)
+        self._mu = _Rhythm(mu_f, 1.0, fs, self._rng)
+        self._beta = _Rhythm(beta_f, 2.0, fs, self._rng)
+        self._alpha = _Rhythm(alpha_f, 1.0, fs, self._rng)
         # Slow spontaneous amplitude fluctuations (log-amplitude AR(1), ~10 s time constant).
         self._fluct_a = np.exp(-2 * np.pi * 0.1 / fs)
         self._fluct_zi = self._rng.normal(size=6)
