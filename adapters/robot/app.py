@@ -12,10 +12,6 @@ import logging
 import os
 import sys
 
-# The GL backend must be chosen before mujoco is imported; headless machines need EGL or OSMesa.
-if not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-
 log = logging.getLogger("intentd.robot")
 
 
@@ -44,7 +40,12 @@ def _sides(text: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.record and not os.environ.get("DISPLAY"):
+        # Headless: software GL unless the user chose (e.g. MUJOCO_GL=egl). Must happen before
+        # mujoco's GL module is first imported, hence here and only when recording.
+        os.environ.setdefault("MUJOCO_GL", "osmesa")
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
     from daemon.config import ConfigError, load_config
 
     try:
