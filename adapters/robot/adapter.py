@@ -111,11 +111,7 @@ class RobotAdapter:
                         self.recorder.capture(sim.data)
                     if sim.t + 1e-9 >= next_state:
                         next_state += state_period
-                        if publisher is not None:
-                            publisher.put(sim.state().encode())
-                            self.states_published += 1
-                        if self.on_state is not None:
-                            self.on_state(sim)
+                        self._publish_state(publisher)
                 await asyncio.sleep(SLEEP_S)
         finally:
             for sub in declared:
@@ -123,6 +119,18 @@ class RobotAdapter:
             if publisher is not None:
                 publisher.undeclare()
         return self.summary()
+
+    def _publish_state(self, publisher) -> None:
+        """Publish the robot state; a failure is logged and counted, the control loop goes on."""
+        try:
+            if publisher is not None:
+                publisher.put(self.sim.state().encode())
+                self.states_published += 1
+            if self.on_state is not None:
+                self.on_state(self.sim)
+        except Exception:  # noqa: BLE001 - reporting must never stop the arm's control
+            self.handler_errors += 1
+            log.exception("publishing the robot state failed")
 
     def summary(self) -> dict:
         """Fetches per trial (side, outcome, errors) plus counters, JSON-ready."""
