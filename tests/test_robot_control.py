@@ -62,6 +62,10 @@ def test_retarget_mid_motion_is_continuous_and_fetches_the_new_side():
     step_a = np.abs(np.diff(a["qdd_ref"][i_switch - 50 : i_switch + 250], axis=0))
     assert np.all(step_v <= lim.a * dt * (1 + 1e-6))
     assert np.all(step_a <= lim.j * dt * (1 + 1e-6))
+    # The simulated joints too, over the whole re-targeted fetch.
+    acc = np.diff(a["qd"], axis=0) / dt
+    assert np.all(np.abs(a["qd"]) <= lim.v) and np.all(np.abs(acc) <= lim.a)
+    assert np.all(np.abs(np.diff(acc, axis=0) / dt) <= lim.j)
 
 
 def test_ignore_policy_keeps_the_first_side():

@@ -75,9 +75,11 @@ def test_never_exceeds_joint_limits(fetched):
     assert np.all(np.abs(a["qdd_ref"]) <= lim.a * tol)
     assert np.all(np.abs(q_cmd) <= lim.q_max)
     assert sim.traj.limit_clamps == 0
-    # The simulated joints follow through their servos: speed and acceleration stay within the
-    # limits up to the servo's tracking (the plant's jerk is reported in docs/robot.md).
+    # The simulated joints (MuJoCo's joint velocities, differentiated) stay within the limits too.
     qd_meas = a["qd"]
-    assert np.all(np.abs(qd_meas) <= lim.v * 1.01)
-    assert np.all(np.abs(np.diff(qd_meas, axis=0) / dt) <= lim.a * 1.05)
+    acc_meas = np.diff(qd_meas, axis=0) / dt
+    jerk_meas = np.diff(acc_meas, axis=0) / dt
+    assert np.all(np.abs(qd_meas) <= lim.v)
+    assert np.all(np.abs(acc_meas) <= lim.a)
+    assert np.all(np.abs(jerk_meas) <= lim.j)
     assert np.max(np.abs(a["q_ref"] - a["q"])) < 0.01

@@ -26,7 +26,10 @@ from daemon.wire import Decision, EStop, RobotState
 
 log = logging.getLogger("intentd.robot.sim")
 
-EPOCH = 1_765_000_000.0  # Unix time that sim time 0 stands for when no wall clock is given
+EPOCH = 1_765_000_000.0
+# Phases that start with the held object touching something (table, hand): jerk is planned
+# lower there, because contact friction makes the servos lag and then catch up in a burst.
+GENTLE_PHASES = ("lift", "place", "release")  # Unix time that sim time 0 stands for when no wall clock is given
 
 
 @dataclass
@@ -199,6 +202,8 @@ class RobotSim:
         self.halt = self.safety.halt_reason(self.t)
         try:
             if self.halt is not None:
+                # Stopping has priority over gentleness: brake with the full planning limits.
+                self.traj.set_limit_scale(self.cfg.planning_fraction, self.cfg.planning_fraction)
                 self.traj.brake()
             else:
                 if was_halted and self.traj.at_rest:
@@ -216,6 +221,9 @@ class RobotSim:
                 lag = float(np.max(np.abs(self.traj.q - q_meas)))
                 if lag > self.cfg.tracking_error_hard_rad:
                     raise RuntimeError(f"tracking error {lag:.3f} rad exceeds the hard limit")
+                gentle = cmd.phase in GENTLE_PHASES
+                j = self.cfg.contact_jerk_fraction if gentle else self.cfg.planning_fraction
+                self.traj.set_limit_scale(self.cfg.planning_fraction, j)
                 self.traj.track(out.qd)
                 d.ctrl[i.grip] = 0.0 if cmd.gripper_closed else i.finger_open
         except Exception as exc:  # noqa: BLE001 - any failure must stop the arm, not crash it

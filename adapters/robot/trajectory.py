@@ -80,6 +80,11 @@ class JointTrajectory:
         self.limit_clamps = 0  # times the last-resort position clamp fired (should stay 0)
         self.reset(q0)
 
+    def set_limit_scale(self, accel: float, jerk: float) -> None:
+        """Plan with fractions of the acceleration and jerk limits (<= 1: never above them)."""
+        self._inp.max_acceleration = (self.limits.a * min(accel, 1.0)).tolist()
+        self._inp.max_jerk = (self.limits.j * min(jerk, 1.0)).tolist()
+
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at ``q``."""
         n = len(q)

@@ -85,6 +85,12 @@ class RobotConfig(Section):
     max_jerk_deg_s3: Seven = Field(
         (12000, 12000, 12000, 14000, 15000, 18000, 18000), description="joint jerk limits in deg/s^3"
     )
+    planning_fraction: float = Field(
+        0.95, gt=0.1, le=1.0, description="ruckig plans with this fraction of the acceleration and jerk limits"
+    )
+    contact_jerk_fraction: float = Field(
+        0.3, gt=0.01, le=1.0, description="fraction of the jerk limits while lifting and placing the object"
+    )
     home_q_deg: SevenDeg = Field(
         (0, 25, 0, -95, 0, 60, 0), description="home joint configuration (deg), also the null-space posture"
     )
