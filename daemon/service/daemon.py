@@ -16,6 +16,7 @@ import signal
 import socket
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from daemon.bus import (
     query_to_loop,
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
+from daemon.engine import StreamEngine
 from daemon.service.models import ModelRegistry
 from daemon.service.stream_session import StreamSession
 from daemon.service.systemd import Notifier
@@ -66,8 +68,10 @@ class IntentService:
         config_path: str | Path | None = None,
         session: zenoh.Session | None = None,
         base_dir: Path | None = None,
+        engine_factory: Callable[..., StreamEngine] = StreamEngine,
     ) -> None:
         self.cfg = cfg
+        self.engine_factory = engine_factory
         self.config_path = Path(config_path) if config_path else None
         self.base_dir = base_dir or (self.config_path.parent if self.config_path else Path.cwd())
         self._external_session = session
@@ -154,6 +158,7 @@ class IntentService:
         sess = StreamSession(
             stream, model, self.cfg.engine.decision, self.daemon_id,
             fast=self.cfg.service.fast_mode, publish_every=self.cfg.engine.decision.publish_every,
+            engine_factory=self.engine_factory,
         )
         if reason:
             sess.error = reason

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,8 +45,10 @@ class StreamSession:
         daemon_id: str = "",
         fast: bool = False,
         publish_every: int = 1,
+        engine_factory: Callable[..., StreamEngine] = StreamEngine,
     ) -> None:
         self.stream = stream
+        self.engine_factory = engine_factory  # the engine class (benchmarks swap in a baseline)
         self.model = model
         self.decision_cfg = decision
         self.daemon_id = daemon_id
@@ -86,7 +89,7 @@ class StreamSession:
         if old is not None and self.info is not None and old.model.engine.dsp == model.engine.dsp \
                 and old.model.engine.features == model.engine.features \
                 and old.model.channels == model.channels:
-            self.engine = StreamEngine(model, self.info.sfreq, self.decision_cfg, fast=self.fast)
+            self.engine = self.engine_factory(model, self.info.sfreq, self.decision_cfg, fast=self.fast)
             # Buffered samples survive; the vote queue starts afresh (votes were the old model's).
             self.engine.chain, self.engine.cov = old.chain, old.cov
             self.error = None
@@ -112,7 +115,7 @@ class StreamSession:
         except ChannelMismatch as exc:
             self.error = str(exc)
             return
-        self.engine = StreamEngine(self.model, self.info.sfreq, self.decision_cfg, fast=self.fast)
+        self.engine = self.engine_factory(self.model, self.info.sfreq, self.decision_cfg, fast=self.fast)
         self.error = None
 
     # -- samples ---------------------------------------------------------------------------

@@ -1,0 +1,247 @@
+"""End-to-end over loopback Zenoh: publish -> decision latency, and how many 64-channel 160 Hz
+streams one daemon sustains with zero dropped samples, for intentd's engine and for the
+straightforward per-sample implementation, side by side in one run.
+
+A router runs in this process; the daemon runs in a child process (``--role daemon``) as it
+would in production; this process publishes N streams in real time (chunks of 16 samples,
+10 per second each) and receives the decisions. A level is sustained when no sample was
+dropped and every chunk's decision arrived, with decision latency p99 below
+``--max-latency-ms`` (i.e. the daemon keeps up in real time rather than queueing).
+
+    python benchmarks/e2e.py [--seconds 6] [--levels 1 4 8 12 16 20 24]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from daemon.bus import open_session
+from daemon.config import BusConfig, parse_config
+from daemon.engine import StreamEngine, regularized
+from daemon.features import TangentSpace, window_covariance
+from daemon.model import Model, load_model, save_model
+from daemon.wire import encode_chunk
+
+CHUNK = 16
+SFREQ = 160.0
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+
+class BaselineEngine(StreamEngine):
+    """The straightforward live path: per sample, the covariance of the whole window from
+    scratch, a fresh tangent projection (P^-1/2 recomputed, as pyriemann's transform does) and
+    the classifier on a batch of one. Same DSP and decision stage, same outputs."""
+
+    def process(self, x):
+        from daemon.engine import ChunkResult
+
+        x = np.asarray(x, dtype=np.float64)
+        y = self.chain.process(x)
+        ring = getattr(self, "_ring", np.zeros((0, self.model.n_channels)))
+        w = self.engine.features.window
+        proba, decisions = [], []
+        for row in y:
+            ring = np.concatenate([ring, row[None]])[-w:]
+            if len(ring) < w:
+                decisions.append(self.stage.step(None, "warmup"))
+                proba.append([np.nan, np.nan])
+                continue
+            cov = regularized(window_covariance(ring)[None], self.engine)
+            t, _ = TangentSpace(self.model.reference).transform(cov)
+            p = self.evaluator.predict_proba(t)[0]
+            decisions.append(self.stage.step(p))
+            proba.append(p)
+        self._ring = ring
+        return ChunkResult(np.asarray(proba).reshape(-1, 2), decisions, np.arange(len(x)))
+
+
+def make_model(path: Path) -> Model:
+    """A 64-channel model: subject 1 of EEGMMIDB when present (realistic support vectors)."""
+    from daemon.offline.datasets import load_eegmmidb
+    from daemon.offline.labelling import cue_labels
+    from daemon.training import LabelledData, fit_model
+
+    engine = parse_config({"engine": {"features": {"train_stride": 8}}}, {}).engine
+    if (SHARED / "MNE-eegbci-data").is_dir():
+        recs = load_eegmmidb(1, [3, 7], SHARED)
+        items = []
+        for r in recs:
+            lab, tri = cue_labels(r.n_samples, r.events, r.sfreq)
+            items.append(LabelledData(r.data, r.sfreq, r.channels, lab, tri))
+        source = "eegmmidb S001 runs 3,7"
+    else:
+        sys.path.insert(0, str(ROOT))
+        from benchmarks.tick import synthetic_eeg
+
+        rng = np.random.default_rng(0)
+        data = synthetic_eeg(64, 240, 0)
+        lab = np.repeat(rng.integers(0, 2, 240), 160).astype(np.int8)
+        items = [LabelledData(data, SFREQ, [f"ch{i}" for i in range(64)], lab, np.repeat(np.arange(240), 160))]
+        source = "synthetic"
+    res = fit_model(items, engine, {"dataset": source})
+    save_model(res.model, path)
+    return res.model
+
+
+def daemon_main(args) -> int:
+    """Child process: run the daemon (optionally with the baseline engine)."""
+    from daemon.config import load_config
+    from daemon.service.daemon import IntentService
+
+    cfg = load_config(args.config)
+    factory = BaselineEngine if args.baseline else StreamEngine
+    svc = IntentService(cfg, args.config, engine_factory=factory)
+    return asyncio.run(svc.run(install_signals=True))
+
+
+async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, channels) -> dict:
+    loop = asyncio.get_running_loop()
+    recv: dict[str, list[tuple[float, dict]]] = {}
+    status: dict[str, dict] = {}
+
+    def on_decision(sample):
+        t = time.time()
+        d = json.loads(sample.payload.to_bytes())
+        loop.call_soon_threadsafe(lambda: recv.setdefault(d["stream"], []).append((t, d)))
+
+    def on_status(sample):
+        s = json.loads(sample.payload.to_bytes())
+        loop.call_soon_threadsafe(status.__setitem__, s["stream"], s)
+
+    sub = client.declare_subscriber("intentd/*/decision", on_decision)
+    sub2 = client.declare_subscriber("intentd/*/status", on_status)
+    names = [f"bench{n_streams}x{i}" for i in range(n_streams)]
+    for name in names:
+        desc = {"version": 1, "type": "stream_info", "stream": name, "channels": channels, "sfreq": SFREQ,
+                "dtype": "float32", "desc_id": 1}
+        client.put(f"intentd/{name}/info", json.dumps(desc).encode())
+    pubs = {name: client.declare_publisher(f"intentd/{name}/eeg") for name in names}
+    await asyncio.sleep(0.5)
+    n_chunks = int(seconds * SFREQ / CHUNK)
+    sent_at: dict[tuple[str, int], float] = {}
+    start = time.monotonic() + 0.1
+    for k in range(n_chunks):
+        deadline = start + (k + 1) * CHUNK / SFREQ
+        await asyncio.sleep(max(0.0, deadline - time.monotonic()))
+        seq = k * CHUNK
+        block = data[(seq % (len(data) - CHUNK)) :][:CHUNK]
+        for name in names:
+            t_now = time.time()
+            payload = encode_chunk(block, seq, t_now - (CHUNK - 1) / SFREQ, 1)
+            sent_at[(name, seq + CHUNK - 1)] = t_now
+            pubs[name].put(payload)
+    await asyncio.sleep(1.5)  # drain
+    lat = [t - sent_at[(name, d["seq"])] for name in names for t, d in recv.get(name, [])
+           if (name, d["seq"]) in sent_at]
+    got = sum(len(recv.get(name, [])) for name in names)
+    dropped = sum(sum(status.get(name, {}).get("samples_dropped", {}).values()) for name in names)
+    rejected = sum(sum(status.get(name, {}).get("chunks_rejected", {}).values()) for name in names)
+    for p in pubs.values():
+        p.undeclare()
+    sub.undeclare()
+    sub2.undeclare()
+    arr = np.asarray(lat) * 1e3 if lat else np.asarray([np.inf])
+    return {
+        "streams": n_streams,
+        "chunks_expected": n_chunks * n_streams,
+        "decisions": got,
+        "samples_dropped": dropped + rejected * CHUNK,
+        "latency_ms_p50": float(np.percentile(arr, 50)),
+        "latency_ms_p99": float(np.percentile(arr, 99)),
+    }
+
+
+async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_latency_ms):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, __file__, "--role", "daemon", "--config", str(cfg_path)]
+    if baseline:
+        cmd.append("--baseline")
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
+    client = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
+    rows, best = [], 0
+    try:
+        await asyncio.sleep(3.0)
+        for n in levels:
+            row = await run_level(client, n, seconds, data, channels)
+            row["sustained"] = (row["samples_dropped"] == 0 and row["decisions"] == row["chunks_expected"]
+                                and row["latency_ms_p99"] <= max_latency_ms)
+            rows.append(row)
+            print(json.dumps({"engine": "baseline" if baseline else "intentd", **row}), file=sys.stderr)
+            if not row["sustained"]:
+                break
+            best = n
+            await asyncio.sleep(1.0)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        client.close()
+    return best, rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--role", default="bench", choices=["bench", "daemon"])
+    ap.add_argument("--config")
+    ap.add_argument("--baseline", action="store_true")
+    ap.add_argument("--seconds", type=float, default=6.0, help="seconds streamed per level")
+    ap.add_argument("--levels", type=int, nargs="+", default=[1, 4, 8, 12, 16, 20, 24, 28, 32])
+    ap.add_argument("--baseline-levels", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
+    ap.add_argument("--max-latency-ms", type=float, default=250.0)
+    args = ap.parse_args()
+    if args.role == "daemon":
+        return daemon_main(args)
+
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    router = open_session(BusConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpd = Path(tmp)
+        model = make_model(tmpd / "model.npz")
+        model = load_model(tmpd / "model.npz")
+        cfg = {"bus": {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False},
+               "service": {"model_dir": str(tmpd), "default_model": str(tmpd / "model.npz"),
+                           "log_level": "warning", "stale_after_s": 5.0, "close_after_s": 3.0}}
+        (tmpd / "config.yaml").write_text(yaml.safe_dump(cfg))
+        rng = np.random.default_rng(1)
+        data = (rng.standard_normal((1600, 64)) * 20).astype(np.float32)
+        channels = list(model.channels)
+        lat_best, rows = asyncio.run(sweep(port, tmpd / "config.yaml", False, args.levels, args.seconds, data,
+                                           channels, args.max_latency_ms))
+        base_best, base_rows = asyncio.run(sweep(port, tmpd / "config.yaml", True, args.baseline_levels,
+                                                 args.seconds, data, channels, args.max_latency_ms))
+    router.close()
+    one = rows[0]
+    print(json.dumps({
+        "benchmark": "e2e",
+        "channels": 64,
+        "support_vectors": int(model.params["support_vectors"].shape[0]),
+        "chunk": CHUNK,
+        "latency_ms_p50": one["latency_ms_p50"],
+        "latency_ms_p99": one["latency_ms_p99"],
+        "max_streams": lat_best,
+        "baseline_max_streams": base_best,
+        "baseline_latency_ms_p50": base_rows[0]["latency_ms_p50"],
+        "baseline_latency_ms_p99": base_rows[0]["latency_ms_p99"],
+        "levels": rows,
+        "baseline_levels": base_rows,
+    }, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
