@@ -86,3 +86,35 @@ def test_sigterm_during_streaming_and_sighup(tmp_path):
         sub.undeclare()
         client.close()
         router.close()
+
+
+def test_sd_notify_ready_watchdog_stopping(tmp_path):
+    """Under systemd (NOTIFY_SOCKET, WATCHDOG_USEC) the daemon says READY, WATCHDOG, STOPPING."""
+    import socket as socketlib
+
+    save_model(tiny_model(), tmp_path / "x.npz")
+    port = free_port()
+    router = open_session(router_bus(port))
+    sock_path = str(tmp_path / "notify.sock")
+    sock = socketlib.socket(socketlib.AF_UNIX, socketlib.SOCK_DGRAM)
+    sock.bind(sock_path)
+    sock.settimeout(10)
+    cfg = {"bus": client_bus(port).model_dump(), "service": {"model_dir": str(tmp_path)}}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    env = {**os.environ, "NOTIFY_SOCKET": sock_path, "WATCHDOG_USEC": "200000"}
+    proc = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", str(tmp_path / "config.yaml")],
+                            env=env, stderr=subprocess.DEVNULL)
+    try:
+        seen = []
+        while not ("READY=1" in seen and seen.count("WATCHDOG=1") >= 3):
+            seen.extend(sock.recv(4096).decode().split("\n"))
+        proc.send_signal(signal.SIGTERM)
+        while "STOPPING=1" not in seen:
+            seen.extend(sock.recv(4096).decode().split("\n"))
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        sock.close()
+        router.close()
