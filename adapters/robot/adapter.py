@@ -66,8 +66,9 @@ class RobotAdapter:
     def _on_decision(self, item: Received) -> None:
         if item.kind == "put":
             result = self.sim.handle_decision(item.payload)
-            if result not in ("not_actionable", "ignored_same_side"):
-                log.info("decision on %s at t=%.3f: %s", item.key, self.sim.t, result)
+            # Decisions arrive per EEG chunk: log only what changes the task at info level.
+            level = logging.INFO if result in ("started", "retargeted") else logging.DEBUG
+            log.log(level, "decision on %s at t=%.3f: %s", item.key, self.sim.t, result)
 
     def _on_liveliness(self, item: Received) -> None:
         self.sim.handle_liveliness(item.key, item.kind == "put")

@@ -231,6 +231,7 @@ class RobotSim:
             self.safety.on_fault(f"{type(exc).__name__}: {exc}")
             self.halt = self.safety.halt_reason(self.t)
             try:
+                self.traj.set_limit_scale(self.cfg.planning_fraction, self.cfg.planning_fraction)
                 self.traj.brake()
             except Exception:  # noqa: BLE001 - ruckig itself failed: hold the reference
                 log.exception("braking failed; holding the last reference")
