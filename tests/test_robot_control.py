@@ -154,3 +154,18 @@ def test_deterministic():
     assert p1 == p2 and p1 in ("grasp", "lift")
     for key in ("q_ref", "q", "tcp"):
         assert np.array_equal(a1[key], a2[key])
+
+
+def test_missed_grasp_aborts_and_returns_home():
+    sim = live_sim()
+    feed(sim, "right", 1.0)
+    feed(sim, "none", 20.0, stop=lambda s: s.task.phase == "descend")
+    # Someone takes the object away while the gripper descends: the fingers close on nothing.
+    a = sim.info.object_qpos["right"]
+    sim.data.qpos[a : a + 3] = [0.3, 0.5, 0.725]
+    feed(sim, "none", 30.0, stop=lambda s: s.fetches[-1].t_done is not None)
+    f = sim.fetches[-1]
+    assert f.outcome == "grasp_failed" and not f.grasped and not f.delivered
+    assert sim.task.phase == "idle"
+    assert np.linalg.norm(sim.tcp_pos() - sim.home_pos) < 0.01
+    assert [e.kind for e in sim.task.events][-2:] == ["grasp_failed", "aborted_home"]
