@@ -83,3 +83,14 @@ def test_external_mjcf_path(tmp_path):
     broken.write_text(build_scene_xml(RobotConfig()).replace('name="tcp"', 'name="flange"'))
     with pytest.raises(ValueError, match="tcp"):
         load_model(RobotConfig(mjcf_path=str(broken)))
+
+
+def test_servos_found_by_joint_when_not_named(tmp_path):
+    """Menagerie-style actuator names (actuator<n>) work without renaming."""
+    xml = build_scene_xml(RobotConfig())
+    for n in range(1, 8):
+        xml = xml.replace(f'name="servo{n}"', f'name="actuator{n}"')
+    path = tmp_path / "menagerie_style.xml"
+    path.write_text(xml)
+    model, info = load_model(RobotConfig(mjcf_path=str(path)))
+    assert [model.actuator(int(a)).name for a in info.servo] == [f"actuator{n}" for n in range(1, 8)]

@@ -195,6 +195,18 @@ def _id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     return int(i)
 
 
+def _servo(model: mujoco.MjModel, name: str, joint: int) -> int:
+    """Actuator ``name``, else the first actuator driving ``joint`` (e.g. Menagerie's
+    ``actuator<n>``, which are position servos)."""
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+    if i >= 0:
+        return int(i)
+    for a in range(model.nu):
+        if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == joint:
+            return a
+    raise ValueError(f"MJCF has no actuator named {name!r} nor any actuator on its joint (see docs/robot.md)")
+
+
 def load_model(cfg: RobotConfig) -> tuple[mujoco.MjModel, SceneInfo]:
     """Compile the built-in scene, or ``cfg.mjcf_path`` if given, and resolve the names."""
     if cfg.mjcf_path:
@@ -217,7 +229,7 @@ def load_model(cfg: RobotConfig) -> tuple[mujoco.MjModel, SceneInfo]:
     info = SceneInfo(
         qpos=np.array([model.jnt_qposadr[j] for j in joints]),
         dof=np.array([model.jnt_dofadr[j] for j in joints]),
-        servo=np.array([_id(model, A, n) for n in NAMES["servos"]]),
+        servo=np.array([_servo(model, n, j) for n, j in zip(NAMES["servos"], joints, strict=True)]),
         feedforward=np.array(ff_ids) if all(i >= 0 for i in ff_ids) else None,
         torque_ff=np.array(tff_ids) if all(i >= 0 for i in tff_ids) else None,
         grip=np.array([_id(model, A, n) for n in NAMES["grip"]]),
