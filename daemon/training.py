@@ -111,3 +111,86 @@ def fit_model(
         if list(it.channels) != chans:
             raise ValueError("all training recordings must have the same channels in the same order")
     return fit_windows(windows_of(items, engine), chans, engine, provenance)
+
+
+def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0) -> LabelledData:
+    """A :class:`~daemon.offline.datasets.Recording` labelled from its left/right events.
+
+    Parameters
+    ----------
+    recording : Recording
+    pre_s, post_s : float
+        Span of each trial relative to its cue (see :func:`daemon.offline.labelling.cue_labels`);
+        ``pre_s=-1, post_s=1`` shifts the span one second later.
+    """
+    from daemon.offline.labelling import cue_labels
+
+    labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, pre_s, post_s)
+    return LabelledData(recording.data, recording.sfreq, recording.channels, labels, trials)
+
+
+def calibration_blocks(item: LabelledData, n_blocks: int = 4) -> LabelledData:
+    """The same data with trial ids replaced by ids of blocks of consecutive trials.
+
+    The SVM's Platt calibration folds are grouped by these ids: with single trials shuffled
+    across folds the out-of-fold scores are dominated by slow drifts shared with neighbouring
+    trials and the fitted sigmoid can come out *inverted* (see
+    :func:`daemon.offline.search.grouped_folds`). Blocks are unions of whole trials.
+    """
+    from daemon.offline.search import trial_blocks
+
+    blocks = trial_blocks(item.trials, n_blocks)
+    return LabelledData(item.data, item.sfreq, item.channels, item.labels, blocks)
+
+
+@dataclass
+class SubjectTraining:
+    """A searched and fitted per-subject model: the fit, the search and the time it took."""
+
+    result: TrainResult
+    search: object  # daemon.offline.search.SearchResult
+    seconds: float
+
+
+def train_subject(
+    recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None
+) -> SubjectTraining:
+    """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training runs of one subject with left/right cue events.
+    base : EngineConfig
+        Settings that are not searched.
+    space : daemon.offline.search.SearchSpace, optional
+    provenance : dict, optional
+        Extra provenance stored in the artifact (dataset, subject, runs).
+    progress : callable, optional
+        ``progress(what, done, total)``.
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from daemon.offline.regions import CHANNEL_SETS, select
+    from daemon.offline.search import search
+
+    t0 = time.perf_counter()
+    found = search(recordings, base, space, progress=progress)
+    engine = found.engine(base)
+    shift = found.best.shift
+    recs = [select(r, CHANNEL_SETS[found.best.channels]) for r in recordings]
+    items = [calibration_blocks(labelled_from_cues(r, -shift, shift)) for r in recs]
+    prov = {
+        "labelling": {"source": "cue", "pre_s": -shift, "post_s": shift},
+        "channel_set": found.best.channels,
+        "search": {
+            "best": found.table()[0],
+            "n_candidates": len(found.candidates),
+        },
+        **(provenance or {}),
+    }
+    with threadpool_limits(1):
+        result = fit_model(items, engine, prov)
+    return SubjectTraining(result, found, time.perf_counter() - t0)

@@ -1,13 +1,23 @@
-"""Per-sample labels and trial ids from cue events (and, see ``mocap_onsets``, from motion).
+"""Per-sample labels and trial ids from cue events or from motion capture.
 
-Label codes: 0 = left, 1 = right, -1 = unlabelled (rest or outside a trial).
+Label codes: 0 = left, 1 = right, -1 = unlabelled (rest or outside a trial). A window is labelled
+by its newest sample, so a label span ``[a, b)`` of samples selects the windows ending there.
+
+Two sources of movement timing:
+
+- cues (:func:`cue_labels`): the span of each left/right event, optionally shifted;
+- motion capture (:func:`mocap_segments`, :func:`mocap_labels`): hand positions at their own
+  rate are resampled to the EEG rate, the speed of each hand is thresholded, and every movement
+  is labelled from ``pre_s`` (default 1 s) before its onset to its end (the study's rule).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from daemon.classifier.base import CLASSES
 
@@ -19,9 +29,23 @@ def cue_labels(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Label each left/right event from ``pre_s`` before its onset to ``post_s`` after its end.
 
-    ``events`` have ``onset`` and ``duration`` in samples and a ``label``. Returns
-    (labels (n_samples,) int8, trials (n_samples,) int64 with -1 outside trials); trial ids
-    count left/right events in order.
+    Parameters
+    ----------
+    n_samples : int
+        Length of the recording.
+    events : sequence of Event
+        Objects with ``onset`` and ``duration`` in samples and a ``label``.
+    sfreq : float
+        Sampling rate of the recording.
+    pre_s, post_s : float
+        Extension before the onset / after the end in seconds; negative values shrink the span
+        (``pre_s=-1`` starts one second after the cue).
+
+    Returns
+    -------
+    labels : ndarray of int8, shape (n_samples,)
+    trials : ndarray of int64, shape (n_samples,)
+        Trial id (left/right events counted in order), -1 outside trials.
     """
     labels = np.full(n_samples, NONE, dtype=np.int8)
     trials = np.full(n_samples, -1, dtype=np.int64)
@@ -31,7 +55,149 @@ def cue_labels(
             continue
         a = max(0, ev.onset - int(round(pre_s * sfreq)))
         b = min(n_samples, ev.onset + ev.duration + int(round(post_s * sfreq)))
-        labels[a:b] = CLASSES.index(ev.label)
-        trials[a:b] = trial
+        if b > a:
+            labels[a:b] = CLASSES.index(ev.label)
+            trials[a:b] = trial
         trial += 1
+    return labels, trials
+
+
+@dataclass(frozen=True)
+class Movement:
+    """One movement found in motion capture, in samples of the target rate.
+
+    Parameters
+    ----------
+    onset, end : int
+        First sample above the speed threshold and first sample back below it.
+    label : str
+        ``"left"`` or ``"right"`` (which hand moved).
+    """
+
+    onset: int
+    end: int
+    label: str
+
+
+def resample_positions(t: np.ndarray, pos: np.ndarray, sfreq: float, n_samples: int, t0: float = 0.0) -> np.ndarray:
+    """Linear interpolation of positions sampled at times ``t`` onto ``t0 + k / sfreq``.
+
+    Parameters
+    ----------
+    t : ndarray, shape (m,)
+        Strictly increasing timestamps of the mocap samples (s, same clock as ``t0``).
+    pos : ndarray, shape (m, d)
+        Positions (any unit), e.g. x, y, z of one hand.
+    sfreq : float
+        Target rate (the EEG's, e.g. 160 Hz).
+    n_samples : int
+        Number of target samples.
+    t0 : float
+        Time of target sample 0.
+
+    Returns
+    -------
+    ndarray, shape (n_samples, d)
+        Positions at the target samples; held constant outside the mocap time range.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    pos = np.asarray(pos, dtype=np.float64).reshape(len(t), -1)
+    if len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise ValueError("mocap timestamps must be at least two and strictly increasing")
+    grid = t0 + np.arange(n_samples) / sfreq
+    return np.stack([np.interp(grid, t, pos[:, j]) for j in range(pos.shape[1])], axis=1)
+
+
+def speed(pos: np.ndarray, sfreq: float, smooth_s: float = 0.05) -> np.ndarray:
+    """Speed (units per second) of positions (n, d), smoothed by a centred moving average."""
+    v = np.gradient(np.asarray(pos, dtype=np.float64), axis=0) * sfreq
+    s = np.linalg.norm(v, axis=1)
+    width = max(1, int(round(smooth_s * sfreq)))
+    return uniform_filter1d(s, width, mode="nearest") if width > 1 else s
+
+
+def movement_segments(
+    spd: np.ndarray, sfreq: float, threshold: float, min_duration_s: float = 0.2, merge_gap_s: float = 0.1
+) -> list[tuple[int, int]]:
+    """``(onset, end)`` sample pairs where ``spd`` exceeds ``threshold``.
+
+    Segments separated by less than ``merge_gap_s`` are merged; segments shorter than
+    ``min_duration_s`` are dropped (tremor, marker jitter).
+    """
+    above = np.asarray(spd) > threshold
+    if not above.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], above.astype(np.int8), [0]])))
+    segs = [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    merged: list[list[int]] = [segs[0]]
+    for a, b in segs[1:]:
+        if a - merged[-1][1] < merge_gap_s * sfreq:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged if b - a >= min_duration_s * sfreq]
+
+
+def mocap_segments(
+    t: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    sfreq: float,
+    n_samples: int,
+    t0: float = 0.0,
+    threshold: float | None = None,
+    min_duration_s: float = 0.2,
+) -> list[Movement]:
+    """Movements of both hands from motion capture, at the EEG rate.
+
+    Parameters
+    ----------
+    t : ndarray, shape (m,)
+        Mocap timestamps (s), any rate (e.g. 100 Hz).
+    left, right : ndarray, shape (m, d)
+        Positions of the left and right hand.
+    sfreq, n_samples, t0 : float, int, float
+        The EEG grid: rate, length and time of its first sample.
+    threshold : float, optional
+        Speed threshold (units/s). Default: 20% of the 99th percentile of the faster hand's
+        speed, which adapts to the unit (m or mm) and to the subject's pace.
+    min_duration_s : float
+        Shorter excursions are ignored.
+
+    Returns
+    -------
+    list of Movement
+        Sorted by onset.
+    """
+    speeds = {
+        lab: speed(resample_positions(t, p, sfreq, n_samples, t0), sfreq)
+        for lab, p in (("left", left), ("right", right))
+    }
+    if threshold is None:
+        threshold = 0.2 * max(float(np.percentile(s, 99)) for s in speeds.values())
+    moves = [
+        Movement(a, b, lab)
+        for lab, s in speeds.items()
+        for a, b in movement_segments(s, sfreq, threshold, min_duration_s)
+    ]
+    return sorted(moves, key=lambda m: m.onset)
+
+
+def mocap_labels(
+    n_samples: int, movements: Sequence[Movement], sfreq: float, pre_s: float = 1.0, post_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Label each movement from ``pre_s`` before its onset to ``post_s`` after its end.
+
+    Returns
+    -------
+    labels, trials : ndarray, shape (n_samples,)
+        As :func:`cue_labels`; one trial per movement.
+    """
+    labels = np.full(n_samples, NONE, dtype=np.int8)
+    trials = np.full(n_samples, -1, dtype=np.int64)
+    for k, m in enumerate(movements):
+        a = max(0, m.onset - int(round(pre_s * sfreq)))
+        b = min(n_samples, m.end + int(round(post_s * sfreq)))
+        labels[a:b] = CLASSES.index(m.label)
+        trials[a:b] = k
     return labels, trials

@@ -1,0 +1,151 @@
+"""Streaming evaluation: a held-out recording through the live daemon's per-stream code, scored.
+
+The full-speed path feeds wire-encoded chunks to :class:`daemon.service.stream_session.StreamSession`
+(the object the daemon runs per stream: channel map, seq bookkeeping, :class:`StreamEngine`).
+The real-time path (:mod:`daemon.offline.zenoh_eval`) publishes the same chunks over Zenoh to an
+in-process daemon and collects its decisions. Both produce a :class:`Trace`; :func:`score` turns a
+trace into the summary.
+
+Definitions (per recording; spans relative to each left/right cue, ``span=(pre_s, post_s)``):
+
+- ``sample_accuracy``: over predictions (p not NaN) whose newest sample lies in a trial span,
+  the fraction whose argmax is the trial's label.
+- ``decision_accuracy``: per trial, the majority label of the decisions (after threshold,
+  queue, vote) that are not ``none`` within the span; a trial without one counts as wrong.
+- ``time_to_first_correct_s``: from the cue to the first decision equal to the trial's label
+  (within the span), median over trials that have one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.classifier.base import CLASSES
+from daemon.config.engine import DecisionConfig
+from daemon.model import Model
+from daemon.offline.datasets import Recording
+from daemon.offline.labelling import cue_labels
+from daemon.service.stream_session import StreamSession
+from daemon.wire import StreamInfo, decode_chunk, encode_chunk
+
+LABEL_CODE = {"left": 0, "right": 1, "none": -1}
+
+
+@dataclass
+class Trace:
+    """Outputs of a streaming run, one row per output: newest input sample, p_right, label."""
+
+    seq: np.ndarray  # (m,) int, newest input sample index
+    p_right: np.ndarray  # (m,) float, NaN when abstaining
+    decision: np.ndarray  # (m,) int, 0 left, 1 right, -1 none
+
+    @staticmethod
+    def empty() -> Trace:
+        return Trace(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64))
+
+
+def stream_info_of(recording: Recording, stream: str = "eval", dtype: str = "float32") -> StreamInfo:
+    """Description of a recording streamed in microvolts (same fields as a replay source)."""
+    from adapters.sources.replay import recording_stream_info
+
+    return recording_stream_info(recording, stream, dtype)
+
+
+def stream_full_speed(
+    model: Model,
+    recording: Recording,
+    chunk: int = 16,
+    decision: DecisionConfig | None = None,
+    dtype: str = "float32",
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Trace, Trace]:
+    """Feed the recording chunk by chunk to a StreamSession as fast as possible.
+
+    Chunks go through the wire encoding (``dtype``) like on the bus.
+
+    Returns
+    -------
+    samples : Trace
+        Every model-rate output.
+    published : Trace
+        The output the daemon publishes per chunk (its newest sample), as over Zenoh.
+    """
+    info = stream_info_of(recording, dtype=dtype)
+    session = StreamSession("eval", model, decision or model.engine.decision)
+    session.on_info(info)
+    ratio = recording.sfreq / model.engine.dsp.sfreq
+    s_seq, s_p, s_d, p_seq, p_p, p_d = [], [], [], [], [], []
+    n = recording.n_samples
+    for a in range(0, n, chunk):
+        b = min(n, a + chunk)
+        c = decode_chunk(encode_chunk(recording.data[a:b], a, a / recording.sfreq, info.desc_id, dtype))
+        out = session.on_chunk(c, time.time())
+        if out is None or not out.outputs:
+            continue
+        m = len(out.outputs)
+        if ratio == 1.0:
+            pos = np.arange(a, a + m)
+        else:  # resampling: the k-th output of the chunk ~ input sample a + (k+1) * ratio - 1
+            pos = np.minimum(a + np.round((np.arange(m) + 1) * ratio).astype(np.int64) - 1, b - 1)
+        s_seq.append(pos)
+        s_p.append(out.proba[:, 1])
+        s_d.append(np.array([LABEL_CODE[o.label] for o in out.outputs]))
+        if out.decision is not None:
+            d = out.decision
+            p_seq.append(d.seq)
+            p_p.append(np.nan if d.p_right is None else d.p_right)
+            p_d.append(LABEL_CODE[d.label])
+        if progress:
+            progress(b, n)
+    samples = Trace(np.concatenate(s_seq), np.concatenate(s_p), np.concatenate(s_d)) if s_seq else Trace.empty()
+    published = Trace(np.array(p_seq, np.int64), np.array(p_p, float), np.array(p_d, np.int64))
+    return samples, published
+
+
+def score(trace: Trace, recording: Recording, span: tuple[float, float] = (0.0, 0.0)) -> dict:
+    """Summary of a trace against the recording's cues (see the module docstring)."""
+    labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, span[0], span[1])
+    seq = np.clip(trace.seq, 0, recording.n_samples - 1)
+    y, tr = labels[seq].astype(np.int64), trials[seq]
+    predicted = np.isfinite(trace.p_right)
+    use = (y >= 0) & predicted
+    pred = (trace.p_right[use] > 0.5).astype(np.int64)
+    conf = np.zeros((2, 2), dtype=np.int64)
+    np.add.at(conf, (y[use], pred), 1)
+    cue_onsets = [e.onset for e in recording.events if e.label in CLASSES]
+    true_of = [CLASSES.index(e.label) for e in recording.events if e.label in CLASSES]
+    dec_conf = np.zeros((2, 3), dtype=np.int64)  # true x (left, right, none)
+    latencies, correct = [], 0
+    for k, (onset, truth) in enumerate(zip(cue_onsets, true_of, strict=True)):
+        m = tr == k
+        d = trace.decision[m]
+        committed = d[d >= 0]
+        if committed.size:
+            counts = np.bincount(committed, minlength=2)
+            verdict = int(np.argmax(counts)) if counts[0] != counts[1] else int(committed[-1])
+        else:
+            verdict = 2
+        dec_conf[truth, verdict] += 1
+        correct += int(verdict == truth)
+        hit = np.flatnonzero(d == truth)
+        if hit.size:
+            latencies.append((int(seq[m][hit[0]]) - onset) / recording.sfreq)
+    n_trials = len(cue_onsets)
+    return {
+        "sample_accuracy": float(np.mean(pred == y[use])) if use.any() else float("nan"),
+        "decision_accuracy": correct / n_trials if n_trials else float("nan"),
+        "n_trials": n_trials,
+        "n_predictions": int(predicted.sum()),
+        "n_scored_samples": int(use.sum()),
+        "n_outputs": int(len(trace.seq)),
+        "span_s": list(span),
+        "confusion": {"labels": list(CLASSES), "matrix": conf.tolist()},
+        "decision_confusion": {"rows": list(CLASSES), "cols": [*CLASSES, "none"], "matrix": dec_conf.tolist()},
+        "undecided_trials": int(dec_conf[:, 2].sum()),
+        "time_to_first_correct_s": float(np.median(latencies)) if latencies else None,
+        "trials_with_correct_decision": len(latencies),
+    }

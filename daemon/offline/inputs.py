@@ -1,0 +1,90 @@
+"""Command-line data sources shared by train/evaluate/report: EEGMMIDB, MNE files, recordings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from daemon.offline.datasets import (
+    Recording,
+    load_eegmmidb,
+    load_file,
+    load_npz,
+)
+
+DEFAULT_DATA_PATH = Path("data")
+
+
+def add_data_arguments(parser: argparse.ArgumentParser, default_runs: str) -> None:
+    """``--dataset``, ``--subject``, ``--runs``, ``--data-path``, ``--file``, ``--mapping``."""
+    parser.add_argument("--dataset", choices=["eegmmidb", "file", "recording"], default="eegmmidb",
+                        help="eegmmidb (PhysioNet, MNE layout), file (any MNE-readable file) or "
+                             "recording (intentd's own, written by `intentd record`)")
+    parser.add_argument("--subject", type=int, default=1, metavar="N", help="EEGMMIDB subject 1-109")
+    parser.add_argument("--runs", default=default_runs, metavar="R,R",
+                        help=f"EEGMMIDB runs, comma-separated (default {default_runs})")
+    parser.add_argument("--data-path", metavar="DIR", help="directory holding MNE-eegbci-data "
+                        "(default: config offline data path or ./data)")
+    parser.add_argument("--file", action="append", default=[], metavar="PATH",
+                        help="EDF/BDF/FIF/... file or intentd recording (repeatable)")
+    parser.add_argument("--mapping", default='{"T1": "left", "T2": "right", "T0": "rest"}',
+                        metavar="JSON", help="annotation -> left/right/rest for --dataset file")
+    parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
+
+
+def parse_runs(text: str) -> list[int]:
+    try:
+        runs = [int(r) for r in text.split(",") if r.strip()]
+    except ValueError:
+        raise SystemExit(f"--runs must be comma-separated integers, got {text!r}") from None
+    if not runs:
+        raise SystemExit("--runs is empty")
+    return runs
+
+
+def load_inputs(args: argparse.Namespace) -> list[Recording]:
+    """The recordings named on the command line."""
+    if args.dataset == "eegmmidb":
+        path = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
+        return load_eegmmidb(args.subject, parse_runs(args.runs), path)
+    if not args.file:
+        raise SystemExit(f"--dataset {args.dataset} needs --file PATH")
+    if args.dataset == "file":
+        mapping = json.loads(args.mapping)
+        return [load_file(p, mapping) for p in args.file]
+    from daemon.offline.recorder import load_recording
+
+    out = []
+    for p in args.file:
+        out.append(load_npz(p) if str(p).endswith(".npz") else load_recording(p))
+    return out
+
+
+def describe(recordings: list[Recording]) -> str:
+    return "+".join(r.source or "recording" for r in recordings)
+
+
+def eprint(*parts: object) -> None:
+    print(*parts, file=sys.stderr, flush=True)
+
+
+def progress_bar(label: str) -> Callable[[str, int, int], None]:
+    """A stderr progress bar ``progress(what, done, total)`` (carriage return, one line)."""
+
+    last = [-1]
+
+    def show(what: str, done: int, total: int) -> None:
+        width = 30
+        filled = int(width * done / max(total, 1))
+        if filled == last[0] and done < total:
+            return
+        last[0] = filled
+        sys.stderr.write(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {what:<40}")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show

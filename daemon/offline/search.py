@@ -1,0 +1,248 @@
+"""Hyper-parameter search: window x band x label shift x C x gamma, cross-validated by trial.
+
+Covariances are computed once per (window, band) with the live path's own code
+(:func:`daemon.engine.batch_covariances`), projected once to the tangent space at their
+Riemannian mean (label-free), and the SVM grid (C x gamma) runs on precomputed RBF kernels of
+the resulting vectors. Folds hold out whole trials, so overlapping windows of one trial are never on both sides of a split
+(:func:`grouped_folds`): contiguous blocks of trials.
+
+Every candidate is scored on the same target: the windows of the held-out trials whose newest
+sample lies in the *score* span (by default the cue span, onset to end), whatever span the
+candidate was trained on. So label shifts compete fairly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pyriemann.geometry.mean import mean_riemann
+from sklearn.svm import SVC
+from threadpoolctl import threadpool_limits
+
+from daemon.config.engine import EngineConfig
+from daemon.engine import batch_covariances, features
+from daemon.features import TangentSpace
+from daemon.offline.labelling import cue_labels
+from daemon.offline.regions import CHANNEL_SETS, select
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The grid. ``gammas`` are multiples of 1 / (n_features * var(X)) (scikit-learn's 'scale');
+    ``study_point`` adds the study's absolute (C=0.1, gamma=0.5) as a candidate."""
+
+    channel_sets: tuple[str, ...] = ("sensorimotor", "regions")
+    windows: tuple[int, ...] = (320, 480)
+    bands: tuple[tuple[float, float], ...] = ((5.0, 15.0), (8.0, 30.0), (5.0, 30.0))
+    shifts: tuple[float, ...] = (0.0, 0.5, 1.0)
+    Cs: tuple[float, ...] = (0.1, 1.0, 10.0)
+    gammas: tuple[float, ...] = (0.1, 0.3, 1.0)
+    study_point: bool = True
+    folds: int = 4
+    stride: int = 16
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Candidate:
+    channels: str  # name in daemon.offline.regions.CHANNEL_SETS
+    window: int
+    band: tuple[float, float]
+    shift: float
+    C: float
+    gamma: float  # absolute RBF gamma
+    gamma_label: str  # "0.3 x scale" or "study 0.5"
+    score: float  # mean grouped-CV accuracy on the score span
+    fold_scores: tuple[float, ...]
+
+
+@dataclass
+class SearchResult:
+    best: Candidate
+    candidates: list[Candidate] = field(default_factory=list)
+
+    def engine(self, base: EngineConfig) -> EngineConfig:
+        """``base`` with the best window, band, C and gamma."""
+        b = self.best
+        return base.model_copy(
+            update={
+                "dsp": base.dsp.model_copy(update={"band": b.band}),
+                "features": base.features.model_copy(update={"window": b.window}),
+                "classifier": base.classifier.model_copy(update={"C": b.C, "gamma": b.gamma}),
+            }
+        )
+
+    def table(self) -> list[dict]:
+        return [
+            {"channels": c.channels, "window": c.window, "band": list(c.band), "shift_s": c.shift, "C": c.C,
+             "gamma": c.gamma, "gamma_label": c.gamma_label, "cv_accuracy": c.score}
+            for c in sorted(self.candidates, key=lambda c: -c.score)
+        ]
+
+
+def with_dsp(engine: EngineConfig, window: int, band: tuple[float, float]) -> EngineConfig:
+    """``engine`` with another covariance window and band."""
+    return engine.model_copy(
+        update={
+            "dsp": engine.dsp.model_copy(update={"band": tuple(band)}),
+            "features": engine.features.model_copy(update={"window": int(window)}),
+        }
+    )
+
+
+@dataclass
+class Windows:
+    """Covariances of several recordings with the newest-sample index of each window."""
+
+    covs: np.ndarray  # (K, n, n)
+    sample: np.ndarray  # (K,) newest input sample of each window, within its recording
+    recording: np.ndarray  # (K,) index of the recording
+
+
+def all_windows(recordings: Sequence, engine: EngineConfig, stride: int) -> Windows:
+    """Every ``stride``-th complete window of each recording (the live path's covariances)."""
+    covs, samples, recs = [], [], []
+    for k, rec in enumerate(recordings):
+        c, idx = batch_covariances(rec.data, rec.sfreq, engine, stride=stride)
+        src = np.minimum(np.round(idx * rec.sfreq / engine.dsp.sfreq).astype(np.int64), rec.n_samples - 1)
+        covs.append(c)
+        samples.append(src)
+        recs.append(np.full(len(src), k))
+    return Windows(np.concatenate(covs), np.concatenate(samples), np.concatenate(recs))
+
+
+def window_labels(
+    recordings: Sequence, w: Windows, pre_s: float, post_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Label and trial id (unique across recordings, -1 none) of each window from cue events."""
+    y = np.full(len(w.sample), -1, dtype=np.int64)
+    g = np.full(len(w.sample), -1, dtype=np.int64)
+    offset = 0
+    for k, rec in enumerate(recordings):
+        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s, post_s)
+        m = w.recording == k
+        y[m] = lab[w.sample[m]]
+        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
+        offset += int(tri.max(initial=-1)) + 1
+    return y, g
+
+
+def trial_blocks(groups: np.ndarray, n_blocks: int) -> np.ndarray:
+    """Block id of each window: trials (ids in temporal order) cut into ``n_blocks`` runs of
+    consecutive trials. A block is a union of whole trials."""
+    trials = np.unique(groups[groups >= 0])
+    block_of = {t: int(i * n_blocks // len(trials)) for i, t in enumerate(trials)}
+    return np.array([block_of.get(g, -1) for g in groups], dtype=np.int64)
+
+
+def grouped_folds(y: np.ndarray, groups: np.ndarray, n_splits: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Folds that keep every trial on one side, made of contiguous blocks of trials.
+
+    Consecutive trials share slow drifts (electrode impedance, arousal); with trials shuffled
+    across folds a classifier can score by recognising the drift of a held-out trial's
+    neighbours, whose labels anti-correlate with its own in a balanced protocol, which drives
+    the cross-validated accuracy *below* chance. Blocks of consecutive trials avoid that: each
+    fold holds out one block (``n_splits`` blocks, in time order).
+    """
+    blocks = trial_blocks(groups, n_splits)
+    out = []
+    for b in range(n_splits):
+        te = np.flatnonzero(blocks == b)
+        tr = np.flatnonzero((blocks != b) & (blocks >= 0))
+        if len(te) and len(np.unique(y[tr])) == 2:
+            out.append((tr, te))
+    return out
+
+
+def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * a @ b.T
+    return np.maximum(d, 0.0)
+
+
+def search(
+    recordings: Sequence,
+    base: EngineConfig,
+    space: SearchSpace | None = None,
+    score_span: tuple[float, float] = (0.0, 0.0),
+    progress: Progress | None = None,
+) -> SearchResult:
+    """Grouped-CV grid search on cue-labelled recordings.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training recordings (same channels), with left/right events.
+    base : EngineConfig
+        Everything not searched (order, derivative, regularisation, decision stage).
+    space : SearchSpace
+        The grid (defaults: :class:`SearchSpace`).
+    score_span : (pre_s, post_s)
+        Span (relative to each cue) of the windows every candidate is scored on.
+    progress : callable, optional
+        ``progress(what, done, total)`` after each (window, band).
+
+    Returns
+    -------
+    SearchResult
+    """
+    space = space or SearchSpace()
+    blocks = [(c, w, b) for c in space.channel_sets for w in space.windows for b in space.bands]
+    out: list[Candidate] = []
+    with threadpool_limits(1):
+        for i, (chans, win, band) in enumerate(blocks):
+            eng = with_dsp(base, win, band)
+            recs = [select(r, CHANNEL_SETS[chans]) for r in recordings]
+            w = all_windows(recs, eng, space.stride)
+            ys, gs = window_labels(recs, w, score_span[0], score_span[1])
+            trained = {s: window_labels(recs, w, -s, s) for s in space.shifts}
+            use = (ys >= 0) | np.any([t[0] >= 0 for t in trained.values()], axis=0)
+            reference = mean_riemann(w.covs[use])
+            x, valid = features(w.covs, "tangent", TangentSpace(reference))
+            if not valid.all():
+                raise ValueError(f"{int((~valid).sum())} windows are not positive definite")
+            # Folds over trials of the score span; every shift trains on the same training trials.
+            scored = np.flatnonzero(ys >= 0)
+            folds = grouped_folds(ys[scored], gs[scored], space.folds, space.seed)
+            for shift in space.shifts:
+                yt, gt = trained[shift]
+                out += _svm_grid(x, yt, gt, ys, gs, scored, folds, chans, win, band, shift, space)
+            if progress:
+                progress(f"{chans} window {win} band {band[0]:g}-{band[1]:g}", i + 1, len(blocks))
+    best = max(out, key=lambda c: c.score)
+    return SearchResult(best, out)
+
+
+def _svm_grid(
+    x: np.ndarray, yt: np.ndarray, gt: np.ndarray, ys: np.ndarray, gs: np.ndarray,
+    scored: np.ndarray, folds: list, chans: str, win: int, band: tuple[float, float], shift: float,
+    space: SearchSpace,
+) -> list[Candidate]:
+    labelled = yt >= 0
+    scale = 1.0 / (x.shape[1] * x[labelled].var())
+    gammas = [(g * scale, f"{g:g} x scale") for g in space.gammas]
+    points = [(c, g, lab) for c in space.Cs for g, lab in gammas]
+    if space.study_point:
+        points.append((0.1, 0.5, "study 0.5"))
+    scores: dict[tuple[float, float, str], list[float]] = {p: [] for p in points}
+    for _, te in folds:
+        test_trials = np.unique(gs[scored[te]])
+        tr = np.flatnonzero(labelled & ~np.isin(gt, test_trials))
+        ev = scored[te]
+        if len(np.unique(yt[tr])) < 2:
+            continue
+        d_tr, d_ev = _sq_dists(x[tr], x[tr]), _sq_dists(x[ev], x[tr])
+        for gamma in {p[1] for p in points}:
+            k_tr, k_ev = np.exp(-gamma * d_tr), np.exp(-gamma * d_ev)
+            for p in points:
+                if p[1] != gamma:
+                    continue
+                clf = SVC(kernel="precomputed", C=p[0]).fit(k_tr, yt[tr])
+                scores[p].append(float(np.mean(clf.predict(k_ev) == ys[ev])))
+    return [
+        Candidate(chans, win, tuple(band), shift, float(c), float(g), lab, float(np.mean(s)) if s else 0.0, tuple(s))
+        for (c, g, lab), s in scores.items()
+    ]

@@ -1,0 +1,81 @@
+"""``intentd train``: per-subject grid search (grouped CV) and model artifact + JSON report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from daemon.config import load_config
+from daemon.model import save_model
+from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
+from daemon.offline.search import SearchSpace
+from daemon.training import train_subject
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split(","))
+
+
+def _bands(text: str) -> tuple[tuple[float, float], ...]:
+    out = []
+    for item in text.split(","):
+        lo, hi = item.split("-")
+        out.append((float(lo), float(hi)))
+    return tuple(out)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_data_arguments(parser, default_runs="3,7")
+    parser.add_argument("--out", required=True, metavar="MODEL", help="model artifact to write (.npz)")
+    parser.add_argument("--report", metavar="JSON", help="search report (default MODEL.report.json)")
+    d = SearchSpace()
+    parser.add_argument("--channel-sets", default=",".join(d.channel_sets),
+                        help="channel sets to search: all, sensorimotor, regions")
+    parser.add_argument("--windows", default=",".join(map(str, d.windows)), help="windows in samples")
+    parser.add_argument("--bands", default=",".join(f"{a:g}-{b:g}" for a, b in d.bands), help="bands LO-HI,...")
+    parser.add_argument("--shifts", default=",".join(f"{s:g}" for s in d.shifts),
+                        help="label-span shifts after the cue in s")
+    parser.add_argument("--C", dest="Cs", default=",".join(f"{c:g}" for c in d.Cs), help="SVM C values")
+    parser.add_argument("--gammas", default=",".join(f"{g:g}" for g in d.gammas),
+                        help="RBF gamma as multiples of 1/(n_features var X)")
+    parser.add_argument("--folds", type=int, default=d.folds, help="CV folds (blocks of trials)")
+    parser.add_argument("--stride", type=int, default=d.stride, help="window stride of the search")
+
+
+def space_of(args: argparse.Namespace) -> SearchSpace:
+    return SearchSpace(
+        channel_sets=tuple(args.channel_sets.split(",")),
+        windows=tuple(int(w) for w in args.windows.split(",")),
+        bands=_bands(args.bands),
+        shifts=_floats(args.shifts),
+        Cs=_floats(args.Cs),
+        gammas=_floats(args.gammas),
+        folds=args.folds,
+        stride=args.stride,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    engine = load_config(args.config).engine
+    recordings = load_inputs(args)
+    eprint(f"training on {describe(recordings)} ({sum(r.n_samples for r in recordings)} samples)")
+    prov = {"dataset": args.dataset, "subject": recordings[0].subject, "source": describe(recordings),
+            "runs": args.runs if args.dataset == "eegmmidb" else None}
+    with threadpool_limits(1):
+        st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"))
+    model_id = save_model(st.result.model, args.out)
+    best = st.search.table()[0]
+    report = {
+        "model": str(args.out), "model_id": model_id, "train_seconds": st.seconds,
+        "best": best, "n_windows": int(len(st.result.windows.y)),
+        "n_support_vectors": int(st.result.model.params.get("support_vectors", [[]]).shape[0])
+        if "support_vectors" in st.result.model.params else None,
+        "grid": st.search.table(),
+    }
+    out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")
+    out.write_text(json.dumps(report, indent=2))
+    eprint(f"wrote {args.out} ({model_id[:19]}), best {best} in {st.seconds:.1f} s; report {out}")
+    return 0
