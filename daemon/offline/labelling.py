@@ -117,7 +117,7 @@ def speed(pos: np.ndarray, sfreq: float, smooth_s: float = 0.05) -> np.ndarray:
 
 
 def movement_segments(
-    spd: np.ndarray, sfreq: float, threshold: float, min_duration_s: float = 0.2, merge_gap_s: float = 0.1
+    spd: np.ndarray, sfreq: float, threshold: float, min_duration_s: float = 0.2, merge_gap_s: float = 0.4
 ) -> list[tuple[int, int]]:
     """``(onset, end)`` sample pairs where ``spd`` exceeds ``threshold``.
 

@@ -158,6 +158,23 @@ def grouped_folds(y: np.ndarray, groups: np.ndarray, n_splits: int, seed: int = 
     return out
 
 
+def split_windows(
+    yt: np.ndarray, gt: np.ndarray, gs: np.ndarray, scored: np.ndarray, folds: list
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, evaluation) window indices of each fold.
+
+    ``folds`` index ``scored`` (windows of the score span, trial ids ``gs``); the training side
+    is every window with a training label (``yt``, trial ids ``gt``) whose trial is not held out.
+    """
+    out = []
+    for _, te in folds:
+        held_out = np.unique(gs[scored[te]])
+        tr = np.flatnonzero((yt >= 0) & ~np.isin(gt, held_out))
+        if len(np.unique(yt[tr])) == 2:
+            out.append((tr, scored[te]))
+    return out
+
+
 def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * a @ b.T
     return np.maximum(d, 0.0)
@@ -228,12 +245,7 @@ def _svm_grid(
     if space.study_point:
         points.append((0.1, 0.5, "study 0.5"))
     scores: dict[tuple[float, float, str], list[float]] = {p: [] for p in points}
-    for _, te in folds:
-        test_trials = np.unique(gs[scored[te]])
-        tr = np.flatnonzero(labelled & ~np.isin(gt, test_trials))
-        ev = scored[te]
-        if len(np.unique(yt[tr])) < 2:
-            continue
+    for tr, ev in split_windows(yt, gt, gs, scored, folds):
         d_tr, d_ev = _sq_dists(x[tr], x[tr]), _sq_dists(x[ev], x[tr])
         for gamma in {p[1] for p in points}:
             k_tr, k_ev = np.exp(-gamma * d_tr), np.exp(-gamma * d_ev)

@@ -1,0 +1,45 @@
+"""``intentd record``: write one stream's EEG, markers and mocap from Zenoh to a directory."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from daemon.bus import open_session
+from daemon.config import BusConfig, load_config
+from daemon.offline.recorder import Recorder
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--stream", default="subject01", help="stream name (default subject01)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="recording directory (appended)")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: on SIGINT/SIGTERM)")
+    parser.add_argument("--flush", type=float, default=0.25, help="flush interval in s (default 0.25)")
+    parser.add_argument("--config", metavar="PATH", help="config.yaml (bus section)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint")
+    parser.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh mode")
+
+
+def run(args: argparse.Namespace) -> int:
+    bus = load_config(args.config).bus
+    tree = bus.model_dump()
+    if args.connect:
+        tree["connect"] = [*bus.connect, *args.connect]
+    if args.mode:
+        tree["mode"] = args.mode
+    bus = BusConfig.model_validate(tree)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(bus)
+    try:
+        rec = Recorder(session, bus.prefix, args.stream, args.out, args.flush)
+        print(f"recording {bus.prefix}/{args.stream} into {args.out}", file=sys.stderr, flush=True)
+        stop.wait(args.duration)
+        rec.close()
+        print(f"{rec.samples} samples, {rec.markers} markers, {rec.rejected} rejected", file=sys.stderr)
+    finally:
+        session.close()
+    return 0

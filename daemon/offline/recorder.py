@@ -1,0 +1,230 @@
+"""Crash-safe recording of a stream's EEG, markers and motion capture from Zenoh.
+
+Format (a directory, everything appended as it arrives, flushed at least every
+``flush_s`` seconds, so a kill loses at most that much):
+
+- ``meta.json``: written once (atomically) when the first stream description arrives:
+  ``{"format": "intentd.rec.v1", "stream", "channels", "sfreq", "units": "uV", "subject",
+  "source", "t_start"}``. Later descriptions are appended to ``info.jsonl``.
+- ``eeg.f32``: little-endian float32 microvolts, row-major, ``len(channels)`` values per sample,
+  sample ``k`` at byte ``4 * k * n_channels``; stream ``seq`` gaps are filled with NaN.
+  ``np.fromfile(p, "<f4")`` reads it (drop a partial last row).
+- ``eeg_t0.f64``: little-endian float64 pairs (seq, t0) of every chunk (source clock).
+- ``markers.jsonl``: one wire marker JSON per line.
+- ``mocap.f32`` + ``mocap.jsonl``: motion-capture chunks (wire EEG layout on ``.../mocap``):
+  rows of float32 values, and one ``{"seq", "t0", "n", "n_channels"}`` line per chunk.
+
+:func:`load_recording` returns a :class:`~daemon.offline.datasets.Recording` whose events are
+the markers (``seq`` -> onset, ``duration`` s -> samples); :func:`to_mne` an ``mne.io.RawArray``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from daemon.offline.datasets import Event, FormatError, Recording
+from daemon.wire import Marker, StreamInfo, WireError, decode_chunk, decode_json
+from daemon.wire.keys import eeg_key, info_key, markers_key, mocap_key
+
+FORMAT = "intentd.rec.v1"
+
+
+class Recorder:
+    """Subscribes to one stream and appends what arrives to ``out`` (a directory).
+
+    Zenoh callbacks only copy bytes into a queue; a writer thread decodes and writes.
+    """
+
+    def __init__(self, session: zenoh.Session, prefix: str, stream: str, out: str | Path,
+                 flush_s: float = 0.25) -> None:
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.flush_s = flush_s
+        self.stream = stream
+        self.info: StreamInfo | None = None
+        self.samples = 0  # rows written to eeg.f32
+        self.markers = 0
+        self.rejected = 0
+        self._base: int | None = None  # stream seq of row 0 (the first chunk recorded)
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._files: dict[str, object] = {}
+        self._subs = [
+            session.declare_subscriber(key, self._callback(kind))
+            for kind, key in (("info", info_key(prefix, stream)), ("eeg", eeg_key(prefix, stream)),
+                              ("markers", markers_key(prefix, stream)), ("mocap", mocap_key(prefix, stream)))
+        ]
+        self._session, self._prefix = session, prefix
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        # A source that started before us answers its description queryable.
+        session.get(info_key(prefix, stream), self._reply)
+
+    def _callback(self, kind: str):
+        def cb(sample: zenoh.Sample) -> None:
+            self._q.put((kind, sample.payload.to_bytes()))
+
+        return cb
+
+    def _reply(self, reply: zenoh.Reply) -> None:
+        if reply.ok is not None:
+            self._q.put(("info", reply.ok.payload.to_bytes()))
+
+    def _file(self, name: str):
+        f = self._files.get(name)
+        if f is None:
+            f = open(self.out / name, "ab")  # noqa: SIM115 - kept open for appending
+            self._files[name] = f
+        return f
+
+    def _on_info(self, payload: bytes) -> None:
+        info = decode_json(payload, StreamInfo)
+        if self.info is None:
+            meta = {"format": FORMAT, "stream": info.stream, "channels": info.channels,
+                    "sfreq": info.sfreq, "units": "uV", "subject": info.subject,
+                    "source": info.source, "t_start": time.time()}
+            tmp = self.out / "meta.json.tmp"
+            tmp.write_text(json.dumps(meta))
+            tmp.replace(self.out / "meta.json")
+            self.info = info
+        elif info.desc_id != self.info.desc_id:
+            self._file("info.jsonl").write(payload + b"\n")
+            if info.channels != self.info.channels:
+                self.rejected += 1  # a new channel layout cannot continue eeg.f32
+            else:
+                self.info = info
+
+    def _on_eeg(self, payload: bytes) -> None:
+        if self.info is None:
+            self._session.get(info_key(self._prefix, self.stream), self._reply)
+            self.rejected += 1
+            return
+        chunk = decode_chunk(payload)
+        if chunk.n_channels != len(self.info.channels) or chunk.desc_id != self.info.desc_id:
+            self.rejected += 1
+            return
+        data = chunk.data.astype(np.float64) * self.info.to_microvolts
+        seq = chunk.seq
+        if self._base is None:
+            self._base = seq  # recording starts mid-stream: row 0 = this chunk's first sample
+        pos = seq - self._base
+        if pos < self.samples:  # duplicate / late: keep what we have
+            data = data[self.samples - pos:]
+            pos = self.samples
+            if len(data) == 0:
+                return
+        f = self._file("eeg.f32")
+        if pos > self.samples:
+            f.write(np.full((pos - self.samples, data.shape[1]), np.nan, "<f4").tobytes())
+        f.write(np.ascontiguousarray(data, "<f4").tobytes())
+        self.samples = pos + len(data)
+        self._file("eeg_t0.f64").write(np.array([pos, chunk.t0], "<f8").tobytes())
+
+    def _on_marker(self, payload: bytes) -> None:
+        m = decode_json(payload, Marker)
+        line = m.model_dump()
+        if m.seq is not None:
+            line["seq"] = m.seq - (self._base or 0)
+        self._file("markers.jsonl").write(json.dumps(line).encode() + b"\n")
+        self.markers += 1
+
+    def _on_mocap(self, payload: bytes) -> None:
+        c = decode_chunk(payload)
+        self._file("mocap.f32").write(np.ascontiguousarray(c.data, "<f4").tobytes())
+        self._file("mocap.jsonl").write(json.dumps(
+            {"seq": c.seq, "t0": c.t0, "n": c.n_samples, "n_channels": c.n_channels}).encode() + b"\n")
+
+    def _run(self) -> None:
+        handlers = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
+                    "mocap": self._on_mocap}
+        last_flush = time.monotonic()
+        while True:
+            try:
+                kind, payload = self._q.get(timeout=self.flush_s)
+            except queue.Empty:
+                kind = None
+            if kind is not None:
+                try:
+                    handlers[kind](payload)
+                except (WireError, ValueError):
+                    self.rejected += 1
+            if time.monotonic() - last_flush >= self.flush_s or kind is None:
+                self.flush()
+                last_flush = time.monotonic()
+            if self._stop.is_set() and self._q.empty():
+                return
+
+    def flush(self) -> None:
+        for f in self._files.values():
+            f.flush()
+            os.fsync(f.fileno())
+
+    def close(self) -> None:
+        """Undeclare, write what is queued, close the files (idempotent)."""
+        for s in self._subs:
+            s.undeclare()
+        self._subs = []
+        self._stop.set()
+        self._thread.join()
+        self.flush()
+        for f in self._files.values():
+            f.close()
+        self._files = {}
+
+
+def load_recording(path: str | Path) -> Recording:
+    """Read a recording directory (also one whose writer was killed mid-way).
+
+    Raises
+    ------
+    FormatError
+        No ``meta.json`` or an unknown format.
+    """
+    d = Path(path)
+    try:
+        meta = json.loads((d / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{d} is not an intentd recording: {exc}") from exc
+    if meta.get("format") != FORMAT:
+        raise FormatError(f"{d}: unknown format {meta.get('format')!r}")
+    n = len(meta["channels"])
+    raw = np.fromfile(d / "eeg.f32", "<f4") if (d / "eeg.f32").exists() else np.zeros(0, "<f4")
+    rows = raw.size // n
+    data = raw[: rows * n].reshape(rows, n).astype(np.float64)
+    if rows == 0:
+        raise FormatError(f"{d}: no samples")
+    events = []
+    if (d / "markers.jsonl").exists():
+        for line in (d / "markers.jsonl").read_text().splitlines():
+            try:
+                m = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill
+            if m.get("seq") is None or not 0 <= m["seq"] < rows:
+                continue
+            dur = int(round((m.get("duration") or 0.0) * meta["sfreq"]))
+            events.append(Event(int(m["seq"]), dur, str(m["label"])))
+    return Recording(data, float(meta["sfreq"]), list(meta["channels"]), events,
+                     meta.get("subject", ""), f"recording:{d.name}")
+
+
+def to_mne(recording: Recording):
+    """An ``mne.io.RawArray`` (volts) with the events as annotations."""
+    import mne
+
+    info = mne.create_info(recording.channels, recording.sfreq, "eeg")
+    raw = mne.io.RawArray(recording.data.T * 1e-6, info, verbose="error")
+    if recording.events:
+        raw.set_annotations(mne.Annotations(
+            [e.onset / recording.sfreq for e in recording.events],
+            [e.duration / recording.sfreq for e in recording.events],
+            [e.label for e in recording.events]))
+    return raw

@@ -1,0 +1,100 @@
+"""`intentd record` over real Zenoh: a writer killed with SIGKILL mid-way leaves a readable file."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adapters.sources.publisher import StreamPublisher, make_stream_info
+from daemon.bus import open_session
+from daemon.config import BusConfig
+from daemon.offline.recorder import load_recording, to_mne
+
+FS = 160.0
+CHANNELS = ["C3", "Cz", "C4", "Pz"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def endpoint() -> Iterator[str]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
+    try:
+        yield ep
+    finally:
+        router.close()
+
+
+def rows(path: Path) -> int:
+    f = path / "eeg.f32"
+    return f.stat().st_size // (4 * len(CHANNELS)) if f.exists() else 0
+
+
+def test_sigkill_keeps_everything_but_the_last_second(endpoint: str, tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon", "record", "--stream", "killme", "--out", str(out),
+         "--mode", "client", "--connect", endpoint],
+        stderr=subprocess.PIPE, text=True,
+    )
+    session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
+    data = (np.arange(40 * 160 * len(CHANNELS), dtype=np.float64).reshape(-1, len(CHANNELS)) % 10007) - 5000
+    published_at: list[tuple[float, int]] = []
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()  # "recording ..." once subscribed
+        assert "recording" in line
+        info = make_stream_info("killme", CHANNELS, FS, dtype="float32", source="test")
+        with StreamPublisher(session, "intentd", info) as pub:
+            # Wait until the recorder's subscriber is matched (route through the router).
+            deadline = time.monotonic() + 20
+            while not pub.eeg_publisher.matching_status.matching:
+                assert time.monotonic() < deadline, "recorder never subscribed"
+                time.sleep(0.01)
+            pub.marker("left", 0.0, seq=0, duration=1.0)
+            chunk, k = 16, 0
+            t_start = time.monotonic()
+            # Publish in real time until the recorder has written 5 s, then keep going for 2 s.
+            while rows(out) < 5 * FS or time.monotonic() - t_start < 7:
+                due = t_start + (k + chunk) / FS
+                time.sleep(max(0.0, due - time.monotonic()))
+                pub.publish(data[k : k + chunk], k / FS)
+                k += chunk
+                published_at.append((time.monotonic(), k))
+                if k == 3 * 160:
+                    pub.marker("right", k / FS, seq=k, duration=1.0)
+                assert k < len(data), "recorder does not write"
+            t_kill = time.monotonic()
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stderr is not None:
+            proc.stderr.close()
+        session.close()
+    assert proc.returncode == -signal.SIGKILL
+    rec = load_recording(out)
+    # Everything published more than one second before the kill is on disk, sample-exact.
+    safe = max(n for t, n in published_at if t <= t_kill - 1.0)
+    assert rec.n_samples >= safe
+    np.testing.assert_array_equal(rec.data, data[: rec.n_samples].astype(np.float32))
+    assert rec.channels == CHANNELS and rec.sfreq == FS
+    assert [(e.onset, e.label) for e in rec.events] == [(0, "left"), (480, "right")]
+    raw = to_mne(rec)
+    assert raw.n_times == rec.n_samples and list(raw.annotations.description) == ["left", "right"]

@@ -1,0 +1,78 @@
+"""The grouped CV never puts windows of one trial (or overlapping samples) on both sides."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from daemon.config import parse_config
+from daemon.offline.datasets import Event, Recording
+from daemon.offline.search import (
+    SearchSpace,
+    all_windows,
+    grouped_folds,
+    search,
+    split_windows,
+    window_labels,
+    with_dsp,
+)
+
+FS = 160.0
+CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
+
+
+def synthetic_run(n_trials: int = 16, seed: int = 0) -> Recording:
+    """4 s trials after 4 s rest; a 10 Hz rhythm on C4 (left) or C3 (right), random order."""
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * FS), int(4 * FS)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    t = np.arange(total) / FS
+    sides = rng.permutation([0, 1] * (n_trials // 2))
+    events = []
+    for k, side in enumerate(sides):
+        a = rest + k * (trial + rest)
+        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+
+
+def test_folds_hold_out_whole_trials_and_no_shared_samples() -> None:
+    recs = [synthetic_run(seed=1), synthetic_run(seed=2)]
+    engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
+    w = all_windows(recs, engine, stride=8)
+    ys, gs = window_labels(recs, w, 0.0, 0.0)
+    scored = np.flatnonzero(ys >= 0)
+    folds = grouped_folds(ys[scored], gs[scored], 4)
+    assert len(folds) == 4
+    for shift in (0.0, 1.0):
+        yt, gt = window_labels(recs, w, -shift, shift)
+        splits = split_windows(yt, gt, gs, scored, folds)
+        assert len(splits) == 4
+        held_out_total = 0
+        for tr, ev in splits:
+            train_trials, test_trials = set(gt[tr]), set(gs[ev])
+            assert train_trials.isdisjoint(test_trials)
+            assert -1 not in train_trials and -1 not in test_trials
+            # Every test trial is complete on the test side (all its scored windows).
+            for trial in test_trials:
+                assert set(np.flatnonzero(gs == trial)) <= set(ev)
+            # No sample is inside a training window and a test window of the same recording.
+            for r in range(len(recs)):
+                covered = np.zeros(recs[r].n_samples, dtype=np.int8)
+                for idx, bit in ((tr, 1), (ev, 2)):
+                    for end in w.sample[idx][w.recording[idx] == r]:
+                        covered[max(0, end - 319) : end + 1] |= bit
+                assert not np.any(covered == 3)
+            held_out_total += len(test_trials)
+        assert held_out_total == len(np.unique(gs[scored]))
+
+
+def test_search_finds_the_informative_band() -> None:
+    recs = [synthetic_run(seed=3), synthetic_run(seed=4)]
+    space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((8.0, 30.0), (20.0, 40.0)),
+                        shifts=(0.5,), Cs=(1.0,), gammas=(0.3,), study_point=False, folds=4, stride=16)
+    result = search(recs, parse_config({}, {}).engine, space)
+    assert result.best.band == (8.0, 30.0)
+    assert result.best.score > 0.85
+    worst = min(c.score for c in result.candidates)
+    assert worst < 0.75  # 20-40 Hz holds no class information
