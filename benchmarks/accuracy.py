@@ -1,0 +1,135 @@
+"""Accuracy benchmark: intentd's searched pipeline vs baselines on EEGMMIDB executed runs.
+
+Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
+:func:`daemon.training.train_subject` (the grid search included, timed) and evaluated by
+streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
+covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
+windows, all 64 channels, every 4th window) and labelled on the cue span:
+
+- TS+SVM with the MOABB grid (C in 0.5, 1, 1.5; kernel linear or rbf; grouped 3-fold CV),
+- CSP+LDA (pyriemann CSP, 6 filters, log-variance, LDA),
+- MDM (pyriemann).
+
+Every method is scored on run 11 on the cue span (windows whose newest sample is between the
+cue and the end of the task); intentd also reports its own span (the labelling it chose) and
+decision-level accuracy. Prints one JSON object per subject, then the means.
+
+Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pyriemann.classification import MDM
+from pyriemann.spatialfilters import CSP
+from pyriemann.tangentspace import TangentSpace
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.pipeline import make_pipeline
+from sklearn.svm import SVC
+from threadpoolctl import threadpool_limits
+
+from daemon.config import parse_config
+from daemon.offline.datasets import load_eegmmidb
+from daemon.offline.evaluation import score, stream_full_speed
+from daemon.offline.search import all_windows, window_labels, with_dsp
+from daemon.training import train_subject
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def baseline_windows(recs, stride: int = 4):
+    base = parse_config({"engine": {"dsp": {"derivative": False}}}, {}).engine
+    engine = with_dsp(base, 320, (8.0, 30.0))
+    w = all_windows(recs, engine, stride)
+    y, g = window_labels(recs, w, 0.0, 0.0)
+    keep = y >= 0
+    return w.covs[keep], y[keep], g[keep]
+
+
+def baselines(train, test) -> dict[str, float]:
+    xc, y, g = baseline_windows(train)
+    tc, ty, _ = baseline_windows(test)
+    ts_svm = GridSearchCV(
+        make_pipeline(TangentSpace(metric="riemann"), SVC()),
+        {"svc__C": [0.5, 1.0, 1.5], "svc__kernel": ["linear", "rbf"]},
+        cv=GroupKFold(n_splits=3),
+    )
+    models = {
+        "ts_svm_moabb": ts_svm,
+        "csp_lda": make_pipeline(CSP(nfilter=6, log=True), LinearDiscriminantAnalysis()),
+        "mdm": MDM(metric="riemann"),
+    }
+    out = {}
+    for name, m in models.items():
+        if name == "ts_svm_moabb":
+            m.fit(xc, y, groups=g)
+        else:
+            m.fit(xc, y)
+        out[name] = float(np.mean(m.predict(tc) == ty))
+    return out
+
+
+def one_subject(subject: int, data: Path) -> dict:
+    train = load_eegmmidb(subject, [3, 7], data)
+    test = load_eegmmidb(subject, [11], data)[0]
+    engine = parse_config({}, {}).engine
+    st = train_subject(train, engine, provenance={"dataset": "eegmmidb", "subject": subject, "runs": "3,7"})
+    model = st.result.model
+    samples, _ = stream_full_speed(model, test, chunk=16)
+    lab = model.provenance["labelling"]
+    own = score(samples, test, (lab["pre_s"], lab["post_s"]))
+    cue = score(samples, test, (0.0, 0.0))
+    best = st.search.table()[0]
+    return {
+        "subject": subject,
+        "intentd": {
+            "sample_accuracy_cue_span": cue["sample_accuracy"],
+            "decision_accuracy_cue_span": cue["decision_accuracy"],
+            "sample_accuracy": own["sample_accuracy"],
+            "decision_accuracy": own["decision_accuracy"],
+            "span_s": own["span_s"],
+            "n_trials": own["n_trials"],
+            "time_to_first_correct_s": own["time_to_first_correct_s"],
+            "train_seconds": st.seconds,
+            "chosen": best,
+            "n_support_vectors": int(model.params["support_vectors"].shape[0]),
+        },
+        "baselines_cue_span": baselines(train, [test]),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--subjects", default="1,2,3,4")
+    args = p.parse_args(argv)
+    rows = []
+    with threadpool_limits(1):
+        for s in (int(v) for v in args.subjects.split(",")):
+            t0 = time.perf_counter()
+            row = one_subject(s, args.data_path)
+            row["seconds_total"] = time.perf_counter() - t0
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    mean = {
+        "intentd_sample_accuracy_cue_span": float(np.mean([r["intentd"]["sample_accuracy_cue_span"] for r in rows])),
+        "intentd_decision_accuracy_cue_span": float(np.mean([r["intentd"]["decision_accuracy_cue_span"] for r in rows])),
+        "intentd_sample_accuracy": float(np.mean([r["intentd"]["sample_accuracy"] for r in rows])),
+        "intentd_decision_accuracy": float(np.mean([r["intentd"]["decision_accuracy"] for r in rows])),
+        "intentd_train_seconds": float(np.mean([r["intentd"]["train_seconds"] for r in rows])),
+        **{f"{k}_cue_span": float(np.mean([r["baselines_cue_span"][k] for r in rows]))
+           for k in rows[0]["baselines_cue_span"]},
+    }
+    print(json.dumps({"mean": mean}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

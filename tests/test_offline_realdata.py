@@ -1,0 +1,64 @@
+"""Real EEGMMIDB (subjects 1-4): `intentd train` on runs 3+7, `intentd evaluate` on run 11
+through the daemon's per-stream code at full speed and through Zenoh to an in-process daemon."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
+FAST_GRID = ["--channel-sets", "sensorimotor", "--windows", "320", "--bands", "8-30",
+             "--shifts", "0.5", "--C", "1", "--gammas", "0.1,0.3"]
+
+
+def intentd(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "daemon", *args], capture_output=True, text=True, timeout=900)
+
+
+def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
+    model = tmp_path / f"s{subject}.npz"
+    t = intentd("train", "--dataset", "eegmmidb", "--subject", str(subject), "--runs", "3,7",
+                "--data-path", str(DATA), "--out", str(model), *grid)
+    assert t.returncode == 0, t.stderr
+    assert model.is_file() and Path(str(model) + ".report.json").is_file()
+    e = intentd("evaluate", "--model", str(model), "--dataset", "eegmmidb", "--subject", str(subject),
+                "--runs", "11", "--data-path", str(DATA), "--json", "--zenoh", "--speed", "40")
+    assert e.returncode == 0, e.stderr
+    assert "stream [" in e.stderr  # progress on stderr, JSON alone on stdout
+    return json.loads(e.stdout)
+
+
+def check(summary: dict) -> None:
+    for key in ("sample_accuracy", "decision_accuracy", "n_trials", "n_predictions"):
+        assert key in summary
+    assert summary["n_trials"] == 15
+    assert summary["n_predictions"] > 19000  # every sample after the first window
+    assert sum(map(sum, summary["confusion"]["matrix"])) == summary["n_scored_samples"]
+    # The same chunks through Zenoh and a real daemon give exactly the full-speed decisions.
+    z, p = summary["zenoh"], summary["published"]
+    assert z["n_outputs"] == p["n_outputs"] == 20000 // summary["chunk"]
+    assert z["sample_accuracy"] == p["sample_accuracy"]
+    assert z["decision_accuracy"] == p["decision_accuracy"]
+    assert z["confusion"] == p["confusion"]
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not HAVE[1], reason="../shared/data (EEGMMIDB S001) absent")
+def test_subject1_small_grid(tmp_path: Path) -> None:
+    summary = train_and_evaluate(1, tmp_path, FAST_GRID)
+    check(summary)
+    assert summary["sample_accuracy"] > 0.55  # measured 0.70 for S001; chance is 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+@pytest.mark.parametrize("subject", [1, 2, 3, 4])
+def test_full_grid_exact_commands(subject: int, tmp_path: Path) -> None:
+    if not HAVE[subject]:
+        pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
+    check(train_and_evaluate(subject, tmp_path, []))
