@@ -15,7 +15,8 @@ Format (a directory, everything appended as it arrives, flushed at least every
   rows of float32 values, and one ``{"seq", "t0", "n", "n_channels"}`` line per chunk.
 
 :func:`load_recording` returns a :class:`~daemon.offline.datasets.Recording` whose events are
-the markers (``seq`` -> onset, ``duration`` s -> samples); :func:`to_mne` an ``mne.io.RawArray``.
+the markers (``seq`` -> onset, or their time ``t`` matched to the chunk timestamps;
+``duration`` s -> samples); :func:`to_mne` an ``mne.io.RawArray``.
 """
 
 from __future__ import annotations
@@ -180,6 +181,18 @@ class Recorder:
         self._files = {}
 
 
+def sample_at(directory: Path, t: float, sfreq: float) -> int | None:
+    """Row of the sample acquired at source time ``t`` (markers without ``seq``, e.g. from
+    ``intentd protocol``), from the chunk timestamps in ``eeg_t0.f64``; None before the first."""
+    f = directory / "eeg_t0.f64"
+    pairs = np.fromfile(f, "<f8") if f.exists() else np.zeros(0)
+    pairs = pairs[: pairs.size // 2 * 2].reshape(-1, 2)
+    if len(pairs) == 0 or t < pairs[0, 1]:
+        return None
+    k = int(np.searchsorted(pairs[:, 1], t, side="right") - 1)
+    return int(pairs[k, 0] + round((t - pairs[k, 1]) * sfreq))
+
+
 def load_recording(path: str | Path) -> Recording:
     """Read a recording directory (also one whose writer was killed mid-way).
 
@@ -208,7 +221,9 @@ def load_recording(path: str | Path) -> Recording:
                 m = json.loads(line)
             except json.JSONDecodeError:
                 continue  # a line cut by a kill
-            if m.get("seq") is None or not 0 <= m["seq"] < rows:
+            if m.get("seq") is None:
+                m["seq"] = sample_at(d, float(m["t"]), float(meta["sfreq"]))
+            if m["seq"] is None or not 0 <= m["seq"] < rows:
                 continue
             dur = int(round((m.get("duration") or 0.0) * meta["sfreq"]))
             events.append(Event(int(m["seq"]), dur, str(m["label"])))
