@@ -63,6 +63,24 @@ engine:  # signal path and classifier
     majority: 0.5
     # publish a decision every N chunks (int; >= 1, <= 1000)
     publish_every: 1
+  artifact:  # online artifact rejection (potato)
+    # online Riemannian potato: abstain (reason artifact) on windows far from the clean centre (bool)
+    enabled: false
+    # z-score of the log Riemannian distance above which a window is an artifact (float; > 0, <= 50)
+    threshold: 3.0
+    # seconds of complete windows whose robust (median/MAD) log-distance statistics start the potato (float; >= 1, <= 600)
+    calibration_s: 20.0
+    # per-sample update rate of the centre and of the distance statistics from clean windows (0 = frozen) (float; >= 0, <= 1)
+    rate: 0.002
+  adaptation:  # unsupervised re-centring to session drift
+    # unsupervised re-centring of the tangent-space reference on the incoming session (bool)
+    enabled: false
+    # geodesic step alpha of a class mean towards the mean of each accepted block (0 = frozen) (float; >= 0, <= 1)
+    rate: 0.02
+    # update the session reference every N samples (one eigh per update, not per sample) (int; >= 1, <= 4096)
+    every: 16
+    # a window updates the mean of its predicted class only when max p exceeds this (class balance guard) (float; >= 0.5, <= 1.0)
+    confidence: 0.6
 service:  # daemon behaviour
   # directory of model artifacts <stream>.npz / <subject>.npz (str)
   model_dir: "models"
@@ -78,6 +96,10 @@ service:  # daemon behaviour
   queue_chunks: 1024
   # streams served at once (more are refused and counted) (int; >= 1, <= 65536)
   max_streams: 256
+  # worker processes; streams are sharded by name across them (scale with cores) (int; >= 1, <= 64)
+  workers: 1
+  # this process's shard index (set by the supervisor for workers) (int; >= 0, <= 63)
+  shard: 0
   # send WATCHDOG=1 to systemd when WATCHDOG_USEC is set (bool)
   watchdog: true
   # BLAS threads of the live path (1: scale with processes) (int; >= 1, <= 256)
@@ -133,6 +155,10 @@ robot:  # robot adapter
   max_acceleration_deg_s2: [600.0, 600.0, 700.0, 800.0, 900.0, 1000.0, 1000.0]
   # joint jerk limits in deg/s^3 (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
   max_jerk_deg_s3: [12000.0, 12000.0, 12000.0, 14000.0, 15000.0, 18000.0, 18000.0]
+  # ruckig plans with this fraction of the acceleration and jerk limits (float; > 0.1, <= 1.0)
+  planning_fraction: 0.95
+  # fraction of the jerk limits while lifting and placing the object (float; > 0.01, <= 1.0)
+  contact_jerk_fraction: 0.3
   # home joint configuration (deg), also the null-space posture (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
   home_q_deg: [0.0, 25.0, 0.0, -95.0, 0.0, 60.0, 0.0]
   # control rate (ruckig cycle) in Hz (one of 500 / 1000)

@@ -106,7 +106,7 @@ def daemon_main(args) -> int:
     return asyncio.run(svc.run(install_signals=True))
 
 
-async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, channels) -> dict:
+async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, channels, chunk: int) -> dict:
     loop = asyncio.get_running_loop()
     recv: dict[str, list[tuple[float, dict]]] = {}
     status: dict[str, dict] = {}
@@ -129,18 +129,18 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
         client.put(f"intentd/{name}/info", json.dumps(desc).encode())
     pubs = {name: client.declare_publisher(f"intentd/{name}/eeg") for name in names}
     await asyncio.sleep(0.5)
-    n_chunks = int(seconds * SFREQ / CHUNK)
+    n_chunks = int(seconds * SFREQ / chunk)
     sent_at: dict[tuple[str, int], float] = {}
     start = time.monotonic() + 0.1
     for k in range(n_chunks):
-        deadline = start + (k + 1) * CHUNK / SFREQ
+        deadline = start + (k + 1) * chunk / SFREQ
         await asyncio.sleep(max(0.0, deadline - time.monotonic()))
-        seq = k * CHUNK
-        block = data[(seq % (len(data) - CHUNK)) :][:CHUNK]
+        seq = k * chunk
+        block = data[(seq % (len(data) - chunk)) :][:chunk]
         for name in names:
             t_now = time.time()
-            payload = encode_chunk(block, seq, t_now - (CHUNK - 1) / SFREQ, 1)
-            sent_at[(name, seq + CHUNK - 1)] = t_now
+            payload = encode_chunk(block, seq, t_now - (chunk - 1) / SFREQ, 1)
+            sent_at[(name, seq + chunk - 1)] = t_now
             pubs[name].put(payload)
     await asyncio.sleep(1.5)  # drain
     lat = [t - sent_at[(name, d["seq"])] for name in names for t, d in recv.get(name, [])
@@ -157,24 +157,30 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
         "streams": n_streams,
         "chunks_expected": n_chunks * n_streams,
         "decisions": got,
-        "samples_dropped": dropped + rejected * CHUNK,
+        "samples_dropped": dropped + rejected * chunk,
         "latency_ms_p50": float(np.percentile(arr, 50)),
         "latency_ms_p99": float(np.percentile(arr, 99)),
     }
 
 
-async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_latency_ms):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_latency_ms, workers,
+                chunk=CHUNK):
     cmd = [sys.executable, __file__, "--role", "daemon", "--config", str(cfg_path)]
     if baseline:
         cmd.append("--baseline")
-    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
+    # One daemon process per shard, as `intentd run` does with service.workers > 1.
+    procs = [
+        subprocess.Popen(cmd, stderr=subprocess.DEVNULL, env={
+            **os.environ, "PYTHONPATH": str(ROOT), "INTENTD__SERVICE__WORKERS": str(workers),
+            "INTENTD__SERVICE__SHARD": str(k), "INTENTD__SERVICE__DAEMON_ID": f"bench-w{k}"})
+        for k in range(workers)
+    ]
     client = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
     rows, best = [], 0
     try:
         await asyncio.sleep(3.0)
         for n in levels:
-            row = await run_level(client, n, seconds, data, channels)
+            row = await run_level(client, n, seconds, data, channels, chunk)
             row["sustained"] = (row["samples_dropped"] == 0 and row["decisions"] == row["chunks_expected"]
                                 and row["latency_ms_p99"] <= max_latency_ms)
             rows.append(row)
@@ -184,8 +190,9 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
             best = n
             await asyncio.sleep(1.0)
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        for proc in procs:
+            proc.terminate()
+            proc.wait(timeout=10)
         client.close()
     return best, rows
 
@@ -199,6 +206,8 @@ def main() -> int:
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 4, 8, 12, 16, 20, 24, 28, 32])
     ap.add_argument("--baseline-levels", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
     ap.add_argument("--max-latency-ms", type=float, default=250.0)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="daemon worker processes")
+    ap.add_argument("--latency-chunk", type=int, default=4, help="chunk size of the latency run")
     args = ap.parse_args()
     if args.role == "daemon":
         return daemon_main(args)
@@ -221,22 +230,30 @@ def main() -> int:
         data = (rng.standard_normal((1600, 64)) * 20).astype(np.float32)
         channels = list(model.channels)
         lat_best, rows = asyncio.run(sweep(port, tmpd / "config.yaml", False, args.levels, args.seconds, data,
-                                           channels, args.max_latency_ms))
+                                           channels, args.max_latency_ms, args.workers))
         base_best, base_rows = asyncio.run(sweep(port, tmpd / "config.yaml", True, args.baseline_levels,
-                                                 args.seconds, data, channels, args.max_latency_ms))
+                                                 args.seconds, data, channels, args.max_latency_ms, args.workers))
+        # Latency of one stream with small chunks (what a low-latency publisher would send).
+        _, small = asyncio.run(sweep(port, tmpd / "config.yaml", False, [1], args.seconds, data, channels,
+                                     args.max_latency_ms, 1, args.latency_chunk))
+        _, small_base = asyncio.run(sweep(port, tmpd / "config.yaml", True, [1], args.seconds, data, channels,
+                                          args.max_latency_ms, 1, args.latency_chunk))
     router.close()
-    one = rows[0]
     print(json.dumps({
         "benchmark": "e2e",
         "channels": 64,
         "support_vectors": int(model.params["support_vectors"].shape[0]),
-        "chunk": CHUNK,
-        "latency_ms_p50": one["latency_ms_p50"],
-        "latency_ms_p99": one["latency_ms_p99"],
+        "workers": args.workers,
+        "latency_chunk": args.latency_chunk,
+        "latency_ms_p50": small[0]["latency_ms_p50"],
+        "latency_ms_p99": small[0]["latency_ms_p99"],
+        "baseline_latency_ms_p50": small_base[0]["latency_ms_p50"],
+        "baseline_latency_ms_p99": small_base[0]["latency_ms_p99"],
+        "throughput_chunk": CHUNK,
         "max_streams": lat_best,
         "baseline_max_streams": base_best,
-        "baseline_latency_ms_p50": base_rows[0]["latency_ms_p50"],
-        "baseline_latency_ms_p99": base_rows[0]["latency_ms_p99"],
+        "latency_ms_p50_chunk16_1stream": rows[0]["latency_ms_p50"],
+        "latency_ms_p99_chunk16_1stream": rows[0]["latency_ms_p99"],
         "levels": rows,
         "baseline_levels": base_rows,
     }, indent=2))

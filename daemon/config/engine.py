@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.base import Section
 
 
@@ -69,3 +70,7 @@ class EngineConfig(Section):
     features: FeatureConfig = Field(default_factory=FeatureConfig, description="covariance features")
     classifier: ClassifierConfig = Field(default_factory=ClassifierConfig, description="classifier")
     decision: DecisionConfig = Field(default_factory=DecisionConfig, description="decision stage")
+    artifact: ArtifactConfig = Field(default_factory=ArtifactConfig, description="online artifact rejection (potato)")
+    adaptation: AdaptationConfig = Field(
+        default_factory=AdaptationConfig, description="unsupervised re-centring to session drift"
+    )

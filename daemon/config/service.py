@@ -21,6 +21,10 @@ class ServiceConfig(Section):
         1024, ge=1, le=1_000_000, description="bound of the per-stream chunk queue (excess is dropped and counted)"
     )
     max_streams: int = Field(256, ge=1, le=65536, description="streams served at once (more are refused and counted)")
+    workers: int = Field(
+        1, ge=1, le=64, description="worker processes; streams are sharded by name across them (scale with cores)"
+    )
+    shard: int = Field(0, ge=0, le=63, description="this process's shard index (set by the supervisor for workers)")
     watchdog: bool = Field(True, description="send WATCHDOG=1 to systemd when WATCHDOG_USEC is set")
     blas_threads: int = Field(1, ge=1, le=256, description="BLAS threads of the live path (1: scale with processes)")
     fast_mode: bool = Field(

@@ -15,6 +15,7 @@ import os
 import signal
 import socket
 import time
+import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -145,10 +146,17 @@ class IntentService:
             self._stop.set()
 
     # -- inputs (on the loop) -----------------------------------------------------------------
+    def serves(self, stream: str) -> bool:
+        """Whether this process's shard serves ``stream`` (all of them with one worker)."""
+        svc = self.cfg.service
+        return svc.workers == 1 or zlib.crc32(stream.encode()) % svc.workers == svc.shard
+
     def _slot(self, stream: str) -> StreamSlot | None:
         slot = self.streams.get(stream)
         if slot is not None:
             return slot
+        if not self.serves(stream):
+            return None
         if len(self.streams) >= self.cfg.service.max_streams:
             self.unroutable += 1
             return None

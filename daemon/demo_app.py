@@ -1,0 +1,335 @@
+"""``intentd demo``: the whole system in one command, on the embedded default.
+
+One process tree, no hardware, no router to install: an in-process Zenoh router on loopback,
+a synthetic EEG source with cues (or an EEGMMIDB replay with ``--dataset eegmmidb``), a
+calibration that trains a model when none is given, the daemon, and the MuJoCo robot adapter,
+all talking over real Zenoh sessions. Live decisions and robot state are shown on stderr; at
+the end a summary (accuracy, latency, fetches) is printed as JSON and written with a GIF/MP4
+of the robot and a plot of the probabilities against the cues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=60.0, help="seconds of live streaming (default 60)")
+    p.add_argument("--trials", type=int, default=None, help="stop after this many cued trials instead")
+    p.add_argument("--out", default="demo-out", help="folder for summary.json, robot.gif, probabilities.png")
+    p.add_argument("--model", default=None, help="a model artifact to use (default: calibrate one now)")
+    p.add_argument("--dataset", choices=["synthetic", "eegmmidb"], default="synthetic", help="EEG source")
+    p.add_argument("--data-path", default="../shared/data", help="EEGMMIDB root (with --dataset eegmmidb)")
+    p.add_argument("--subject", type=int, default=1, help="EEGMMIDB subject (train runs 3,7; live run 11)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the synthetic EEG")
+    p.add_argument("--calibration-trials", type=int, default=30, help="synthetic calibration trials")
+    p.add_argument("--record", default="robot.gif", help="robot video file name in --out ('' to skip)")
+    p.add_argument("--config", default=None, help="config.yaml (the bus section is replaced by loopback)")
+    p.add_argument("--quiet", action="store_true", help="no live display")
+
+
+# Windows are labelled by their newest sample and span 2 s: those ending in the first second
+# after a cue mostly hold rest, those ending up to a second after the action still hold it.
+LABEL_PRE_S, LABEL_POST_S = -1.0, 1.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _progress(label: str, frac: float) -> None:
+    bar = "#" * int(30 * frac)
+    print(f"\r{label:<28} [{bar:<30}] {100 * frac:5.1f}%", end="" if frac < 1 else "\n", file=sys.stderr, flush=True)
+
+
+@dataclass
+class Observed:
+    """What the demo saw on the bus, with its own receive times (wall clock)."""
+
+    decisions: list[tuple[float, dict]] = field(default_factory=list)
+    markers: list[dict] = field(default_factory=list)
+    robot: list[tuple[float, dict]] = field(default_factory=list)
+
+
+def calibrate_synthetic(seed: int, trials: int, engine_cfg, out: Path):
+    """Record ``trials`` cued trials of synthetic EEG (generated, not streamed) and train on them."""
+    from adapters.sources.synthetic import SyntheticEEG
+    from daemon.model import save_model
+    from daemon.offline.labelling import cue_labels
+    from daemon.training import LabelledData, fit_model
+
+    gen = SyntheticEEG(seed=seed)
+    _progress("calibration: recording", 0.0)
+    scheduled = gen.schedule.covering(0)
+    while len(scheduled) < trials + 1:
+        scheduled = gen.schedule.covering(scheduled[-1].rest_onset + 1)
+    n = scheduled[trials].rest_onset
+    rec = gen.generate(n)
+    _progress("calibration: recording", 1.0)
+    labels, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s=LABEL_PRE_S, post_s=LABEL_POST_S)
+    _progress("calibration: training", 0.1)
+    res = fit_model([LabelledData(rec.data, rec.sfreq, rec.channels, labels, tri)], engine_cfg,
+                    {"dataset": "synthetic", "subject": f"synthetic-{seed}", "trials": trials})
+    _progress("calibration: training", 1.0)
+    path = out / "model.npz"
+    save_model(res.model, path)
+    return path
+
+
+def calibrate_eegmmidb(data_path: str, subject: int, engine_cfg, out: Path):
+    from daemon.model import save_model
+    from daemon.offline.datasets import load_eegmmidb
+    from daemon.offline.labelling import cue_labels
+    from daemon.training import LabelledData, fit_model
+
+    _progress("calibration: loading runs 3,7", 0.0)
+    items = []
+    for rec in load_eegmmidb(subject, [3, 7], data_path):
+        labels, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s=LABEL_PRE_S, post_s=LABEL_POST_S)
+        items.append(LabelledData(rec.data, rec.sfreq, rec.channels, labels, tri))
+    _progress("calibration: loading runs 3,7", 1.0)
+    _progress("calibration: training", 0.1)
+    res = fit_model(items, engine_cfg, {"dataset": "eegmmidb", "subject": subject, "runs": [3, 7]})
+    _progress("calibration: training", 1.0)
+    save_model(res.model, out / "model.npz")
+    return out / "model.npz"
+
+
+def trial_table(obs: Observed, t_end: float) -> list[dict]:
+    """Cued trials (left/right markers) with the decisions that fell inside each."""
+    cues = [m for m in obs.markers if m["label"] in ("left", "right")]
+    rows = []
+    for m in cues:
+        start = m["t"] - LABEL_PRE_S
+        stop = m["t"] + (m.get("duration") or 4.0) + LABEL_POST_S
+        if stop > t_end:
+            continue
+        inside = [d for _, d in obs.decisions if start <= d["t_source"] < stop]
+        probs = [d for d in inside if d["p_left"] is not None]
+        votes = [d["label"] for d in inside if d["label"] != "none"]
+        first = next((d for d in inside if d["label"] != "none"), None)
+        # The trial's decision: the label the decision stage gave most often inside the trial.
+        verdict = max(("left", "right"), key=votes.count) if votes else "none"
+        rows.append({
+            "cue": m["label"], "t": m["t"],
+            "sample_correct": float(np.mean([(d["p_right"] > 0.5) == (m["label"] == "right") for d in probs]))
+            if probs else None,
+            "decision": verdict,
+            "first_decision": first["label"] if first else "none",
+            "latency_s": (first["t_source"] - m["t"]) if first else None,
+        })
+    return rows
+
+
+def summarise(obs: Observed, fetches: list[dict], robot_t0_wall: float, t_end: float) -> dict:
+    rows = trial_table(obs, t_end)
+    lat = np.asarray([recv - d["t_source"] for recv, d in obs.decisions]) * 1e3
+    decided = [r for r in rows if r["decision"] != "none"]
+    cues = [m for m in obs.markers if m["label"] in ("left", "right")]
+
+    def cue_at(t_wall: float) -> str | None:
+        current = None
+        for m in cues:
+            if m["t"] <= t_wall:
+                current = m["label"]
+        return current
+
+    fetch_rows = []
+    for f in fetches:
+        wall = robot_t0_wall + f["t_start"]
+        fetch_rows.append({**{k: f[k] for k in ("side", "outcome", "grasp_error_m")}, "cue": cue_at(wall)})
+    sample = [r["sample_correct"] for r in rows if r["sample_correct"] is not None]
+    return {
+        "trials": len(rows),
+        "sample_accuracy": float(np.mean(sample)) if sample else None,
+        "decision_accuracy": (sum(r["decision"] == r["cue"] for r in decided) / len(decided)) if decided else None,
+        "decided_trials": len(decided),
+        "decisions": len(obs.decisions),
+        "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+        "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "fetches": len(fetch_rows),
+        "fetched_correctly": sum(1 for f in fetch_rows if f["outcome"] == "delivered" and f["side"] == f["cue"]),
+        "fetch_detail": fetch_rows,
+        "trial_detail": rows,
+    }
+
+
+def plot(obs: Observed, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not obs.decisions:
+        return
+    t0 = obs.decisions[0][1]["t_source"]
+    t = np.array([d["t_source"] - t0 for _, d in obs.decisions])
+    p = np.array([np.nan if d["p_right"] is None else d["p_right"] for _, d in obs.decisions])
+    fig, ax = plt.subplots(figsize=(10, 3.2))
+    for m in obs.markers:
+        if m["label"] in ("left", "right"):
+            ax.axvspan(m["t"] - t0, m["t"] - t0 + (m.get("duration") or 4.0),
+                       color="tab:blue" if m["label"] == "left" else "tab:red", alpha=0.15)
+    ax.plot(t, p, lw=0.8, color="k", label="p(right)")
+    for lab, y, c in (("left", -0.05, "tab:blue"), ("right", 1.05, "tab:red")):
+        tt = [d["t_source"] - t0 for _, d in obs.decisions if d["label"] == lab]
+        ax.plot(tt, [y] * len(tt), "|", color=c, label=f"decision {lab}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("p(right)")
+    ax.set_ylim(-0.1, 1.1)
+    ax.set_title("intentd demo: probability vs cues (blue: left cue, red: right cue)")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+async def demo(args: argparse.Namespace) -> dict:
+    from adapters.robot.adapter import RobotAdapter
+    from adapters.sources.publisher import StreamPublisher
+    from daemon.bus import declare_loop_subscriber, open_session
+    from daemon.config import BusConfig, load_config
+    from daemon.service.daemon import IntentService
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_config(args.config)
+    port = _free_port()
+    bus = BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
+    router = open_session(BusConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
+    sessions = []
+    stop_source = threading.Event()
+    source_thread: threading.Thread | None = None
+    try:
+        # Calibration uses every 16th window: neighbours are near-duplicates (see docs/performance.md).
+        calib = base.engine.model_copy(update={"features": base.engine.features.model_copy(update={"train_stride": 16})})
+        model_path = Path(args.model) if args.model else (
+            calibrate_eegmmidb(args.data_path, args.subject, calib, out) if args.dataset == "eegmmidb"
+            else calibrate_synthetic(args.seed, args.calibration_trials, calib, out))
+        cfg = base.model_copy(update={
+            "bus": bus,
+            "robot": base.robot.model_copy(update={"record_fps": 10.0, "record_width": 320, "record_height": 240}),
+            "service": base.service.model_copy(update={"default_model": str(model_path.resolve()),
+                                                       "model_dir": str(out.resolve())}),
+        })
+        daemon_z, robot_z, src_z, obs_z = (open_session(bus) for _ in range(4))
+        sessions += [daemon_z, robot_z, src_z, obs_z]
+        loop = asyncio.get_running_loop()
+        obs = Observed()
+        prefix = cfg.bus.prefix
+        subs = [
+            declare_loop_subscriber(obs_z, f"{prefix}/*/decision", loop,
+                                    lambda r: obs.decisions.append((r.received, json.loads(r.payload)))),
+            declare_loop_subscriber(obs_z, f"{prefix}/*/markers", loop,
+                                    lambda r: obs.markers.append(json.loads(r.payload))),
+            declare_loop_subscriber(obs_z, f"{prefix}/robot/state", loop,
+                                    lambda r: obs.robot.append((r.received, json.loads(r.payload)))),
+        ]
+        svc = IntentService(cfg, session=daemon_z)
+        robot = RobotAdapter(cfg, robot_z, recorder=bool(args.record))
+        stop = asyncio.Event()
+        daemon_task = asyncio.create_task(svc.run(stop))
+        await asyncio.wait_for(svc.ready.wait(), 10)
+        robot_task = asyncio.create_task(robot.run(stop))
+        robot_t0 = time.time()
+        await asyncio.sleep(0.5)
+
+        if args.dataset == "eegmmidb":
+            from adapters.sources.replay import recording_stream_info, replay
+            from daemon.offline.datasets import load_eegmmidb
+
+            rec = load_eegmmidb(args.subject, [11], args.data_path)[0]
+            pub = StreamPublisher(src_z, prefix, recording_stream_info(rec, "demo"))
+
+            def produce() -> None:
+                replay(rec, pub, chunk=16, stop=stop_source)
+        else:
+            from adapters.sources.synthetic import (
+                SyntheticEEG,
+                stream_synthetic,
+                synthetic_stream_info,
+            )
+
+            gen = SyntheticEEG(seed=args.seed + 1000)  # live session: other data than calibration
+            pub = StreamPublisher(src_z, prefix, synthetic_stream_info(gen, "demo"))
+
+            def produce() -> None:
+                stream_synthetic(gen, pub, chunk=16, stop=stop_source)
+
+        source_thread = threading.Thread(target=produce, name="source", daemon=True)
+        t_start = time.time()
+        source_thread.start()
+        last_show = 0.0
+        while True:
+            await asyncio.sleep(0.1)
+            now = time.time()
+            n_trials = sum(1 for m in obs.markers if m["label"] in ("left", "right"))
+            if now - t_start >= args.duration or (args.trials and n_trials > args.trials):
+                break
+            if not args.quiet and now - last_show >= 0.5 and obs.decisions:
+                last_show = now
+                d = obs.decisions[-1][1]
+                cue = next((m["label"] for m in reversed(obs.markers)), "-")
+                r = obs.robot[-1][1] if obs.robot else {}
+                p = f"{d['p_left']:.2f}/{d['p_right']:.2f}" if d["p_left"] is not None else "  -  /  -  "
+                print(f"t={now - t_start:6.1f}s cue={cue:<5} decision={d['label']:<5} p(L/R)={p} "
+                      f"votes={d['votes_left']:>2}/{d['votes_right']:<2} ({d['reason']:<15}) "
+                      f"robot={r.get('task', '-')}->{r.get('target') or '-'}", file=sys.stderr, flush=True)
+        stop_source.set()
+        source_thread.join(timeout=5)
+        await asyncio.sleep(0.5)
+        t_end = time.time()
+        stop.set()
+        robot_summary = await asyncio.wait_for(robot_task, 10)
+        await asyncio.wait_for(daemon_task, 10)
+        status = {name: slot.session.status(t_end).model_dump() for name, slot in svc.streams.items()}
+        for s in subs:
+            s.undeclare()
+        pub.close()
+        summary = summarise(obs, robot_summary["fetches"], robot_t0, t_end)
+        summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
+                       daemon_status=status.get("demo"))
+        plot(obs, out / "probabilities.png")
+        if args.record and robot.recorder is not None:
+            try:
+                summary["video"] = str(robot.recorder.save(out / args.record))
+            except Exception as exc:  # no GL backend: the demo still succeeds, says why
+                summary["video_error"] = f"{type(exc).__name__}: {exc}"
+        summary["plot"] = str(out / "probabilities.png")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+    finally:
+        stop_source.set()
+        if source_thread is not None:
+            source_thread.join(timeout=5)
+        for z in sessions:
+            z.close()
+        router.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "osmesa")
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        summary = asyncio.run(demo(args))
+    brief = {k: v for k, v in summary.items() if not k.endswith("_detail") and k != "daemon_status"}
+    print(json.dumps(brief, indent=2))
+    ok = summary["decisions"] > 0 and "video_error" not in summary
+    return 0 if ok else 1
