@@ -308,7 +308,9 @@ async def demo(args: argparse.Namespace) -> dict:
             try:
                 summary["video"] = str(robot.recorder.save(out / args.record))
             except Exception as exc:  # no GL backend: the demo still succeeds, says why
-                summary["video_error"] = f"{type(exc).__name__}: {exc}"
+                summary["video_error"] = (f"{type(exc).__name__}: {exc} (offscreen rendering needs OSMesa: "
+                                          "apt-get install libosmesa6, or MUJOCO_GL=egl with libegl1)")
+                print(f"intentd demo: video skipped: {summary['video_error']}", file=sys.stderr)
         summary["plot"] = str(out / "probabilities.png")
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
@@ -331,5 +333,4 @@ def run(args: argparse.Namespace) -> int:
         summary = asyncio.run(demo(args))
     brief = {k: v for k, v in summary.items() if not k.endswith("_detail") and k != "daemon_status"}
     print(json.dumps(brief, indent=2))
-    ok = summary["decisions"] > 0 and "video_error" not in summary
-    return 0 if ok else 1
+    return 0 if summary["decisions"] > 0 else 1

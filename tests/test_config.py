@@ -59,3 +59,17 @@ def test_check_config_command(tmp_path):
     assert bad.returncode == 2 and "engine.decision.queue" in bad.stderr
     (tmp_path / "junk.yaml").write_text("- just\n- a list\n")
     assert "mapping" in str(pytest.raises(ConfigError, load_config, tmp_path / "junk.yaml").value)
+
+
+def test_readme_configuration_reference_is_current():
+    text = (ROOT / "README.md").read_text()
+    start = text.index("<!-- config-reference:start -->\n") + len("<!-- config-reference:start -->\n")
+    end = text.index("<!-- config-reference:end -->")
+    assert text[start:end] == render_markdown(), "README config reference is stale"
+
+
+def test_readme_first_commands_are_the_ci_commands():
+    lines = (ROOT / "README.md").read_text().splitlines()
+    block = lines[lines.index("```sh") + 1 : lines.index("```sh") + 3]
+    assert block[0].endswith("intentd demo --duration 60") and "pip install -e ." in block[0]
+    assert block[1] in (ROOT / ".ci" / "run").read_text()
