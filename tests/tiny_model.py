@@ -13,13 +13,14 @@ from daemon.training import LabelledData, fit_model
 CHANNELS = ("C3", "C4", "CZ", "FC3", "FC4", "CP3", "CP4", "PZ")
 
 
-def synthetic(n_trials: int = 24, seed: int = 0, sfreq: float = 160.0) -> LabelledData:
+def synthetic(n_trials: int = 24, seed: int = 0, sfreq: float = 160.0,
+              channels: tuple[str, ...] = CHANNELS) -> LabelledData:
     """Trials of 3 s separated by 2 s rest; left trials boost channel 1, right channel 0."""
     rng = np.random.default_rng(seed)
     trial, rest = int(3 * sfreq), int(2 * sfreq)
     total = n_trials * (trial + rest) + rest
     t = np.arange(total) / sfreq
-    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    x = rng.standard_normal((total, len(channels))) * 5.0
     labels = np.full(total, -1, np.int8)
     trials = np.full(total, -1, np.int64)
     for k in range(n_trials):
@@ -29,10 +30,10 @@ def synthetic(n_trials: int = 24, seed: int = 0, sfreq: float = 160.0) -> Labell
         x[a : a + trial, 1 - side] += mu
         labels[a : a + trial] = side
         trials[a : a + trial] = k
-    return LabelledData(x, sfreq, CHANNELS, labels, trials)
+    return LabelledData(x, sfreq, channels, labels, trials)
 
 
-@lru_cache(maxsize=2)
-def tiny_model(kind: str = "svm") -> Model:
+@lru_cache(maxsize=4)
+def tiny_model(kind: str = "svm", channels: tuple[str, ...] = CHANNELS) -> Model:
     engine = parse_config({"engine": {"features": {"train_stride": 8}, "classifier": {"kind": kind}}}, {}).engine
-    return fit_model([synthetic()], engine, {"dataset": "synthetic-test"}).model
+    return fit_model([synthetic(channels=channels)], engine, {"dataset": "synthetic-test"}).model
