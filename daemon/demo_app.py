@@ -293,10 +293,10 @@ async def demo(args: argparse.Namespace) -> dict:
         source_thread.join(timeout=5)
         await asyncio.sleep(0.5)
         t_end = time.time()
+        status = {name: slot.session.status(t_end).model_dump() for name, slot in svc.streams.items()}
         stop.set()
         robot_summary = await asyncio.wait_for(robot_task, 10)
         await asyncio.wait_for(daemon_task, 10)
-        status = {name: slot.session.status(t_end).model_dump() for name, slot in svc.streams.items()}
         for s in subs:
             s.undeclare()
         pub.close()
