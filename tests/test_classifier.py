@@ -63,3 +63,25 @@ def test_trained_svm_is_better_than_chance_within_run(shared_data):
     assert res.model.params["support_vectors"].shape[1] == 64 * 65 // 2
     lab = labelled(recording(shared_data, 1, 3))
     assert len(np.unique(ws.groups)) == len(np.unique(lab.trials[lab.trials >= 0]))
+
+
+@pytest.mark.realdata
+def test_fast_mode_bound_on_real_data(shared_data):
+    """service.fast_mode (float32 kernel products): probabilities within 1e-6 of the exact path
+    and identical decisions on >= 99.9% of real-data samples (S001R07)."""
+    res = trained(shared_data, "svm")
+    rec = recording(shared_data, 1, 7)
+    n = 8000
+    with threadpool_limits(1):
+        exact, fast = StreamEngine(res.model, rec.sfreq), StreamEngine(res.model, rec.sfreq, fast=True)
+        pe, pf, de, df = [], [], [], []
+        for i in range(0, n, 16):
+            a, b = exact.process(rec.data[i : i + 16]), fast.process(rec.data[i : i + 16])
+            pe.append(a.proba)
+            pf.append(b.proba)
+            de += [d.label for d in a.decisions]
+            df += [d.label for d in b.decisions]
+    pe, pf = np.concatenate(pe), np.concatenate(pf)
+    ok = ~np.isnan(pe[:, 0])
+    assert np.abs(pe[ok] - pf[ok]).max() < 1e-6
+    assert np.mean(np.array(de) == np.array(df)) >= 0.999
