@@ -4,7 +4,7 @@ Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
 :func:`daemon.training.train_subject` (the grid search included, timed) and evaluated by
 streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
 covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
-windows, all 64 channels, every 4th window) and labelled on the cue span:
+windows, all 64 channels, every 8th window) and labelled on the cue span:
 
 - TS+SVM with the MOABB grid (C in 0.5, 1, 1.5; kernel linear or rbf; grouped 3-fold CV),
 - CSP+LDA (pyriemann CSP, 6 filters, log-variance, LDA),
@@ -26,54 +26,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pyriemann.classification import MDM
-from pyriemann.spatialfilters import CSP
-from pyriemann.tangentspace import TangentSpace
-from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
-from sklearn.model_selection import GridSearchCV, GroupKFold
-from sklearn.pipeline import make_pipeline
-from sklearn.svm import SVC
 from threadpoolctl import threadpool_limits
 
 from daemon.config import parse_config
+from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import score, stream_full_speed
-from daemon.offline.search import all_windows, window_labels, with_dsp
 from daemon.training import train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-
-
-def baseline_windows(recs, stride: int = 4):
-    base = parse_config({"engine": {"dsp": {"derivative": False}}}, {}).engine
-    engine = with_dsp(base, 320, (8.0, 30.0))
-    w = all_windows(recs, engine, stride)
-    y, g = window_labels(recs, w, 0.0, 0.0)
-    keep = y >= 0
-    return w.covs[keep], y[keep], g[keep]
-
-
-def baselines(train, test) -> dict[str, float]:
-    xc, y, g = baseline_windows(train)
-    tc, ty, _ = baseline_windows(test)
-    ts_svm = GridSearchCV(
-        make_pipeline(TangentSpace(metric="riemann"), SVC()),
-        {"svc__C": [0.5, 1.0, 1.5], "svc__kernel": ["linear", "rbf"]},
-        cv=GroupKFold(n_splits=3),
-    )
-    models = {
-        "ts_svm_moabb": ts_svm,
-        "csp_lda": make_pipeline(CSP(nfilter=6, log=True), LinearDiscriminantAnalysis()),
-        "mdm": MDM(metric="riemann"),
-    }
-    out = {}
-    for name, m in models.items():
-        if name == "ts_svm_moabb":
-            m.fit(xc, y, groups=g)
-        else:
-            m.fit(xc, y)
-        out[name] = float(np.mean(m.predict(tc) == ty))
-    return out
 
 
 def one_subject(subject: int, data: Path) -> dict:
@@ -101,7 +62,7 @@ def one_subject(subject: int, data: Path) -> dict:
             "chosen": best,
             "n_support_vectors": int(model.params["support_vectors"].shape[0]),
         },
-        "baselines_cue_span": baselines(train, [test]),
+        "baselines_cue_span": evaluate_baselines(train, [test]),
     }
 
 

@@ -37,7 +37,7 @@ class SearchSpace:
 
     channel_sets: tuple[str, ...] = ("sensorimotor", "regions")
     windows: tuple[int, ...] = (320, 480)
-    bands: tuple[tuple[float, float], ...] = ((5.0, 15.0), (8.0, 30.0), (5.0, 30.0))
+    bands: tuple[tuple[float, float], ...] = ((5.0, 15.0), (8.0, 30.0))
     shifts: tuple[float, ...] = (0.0, 0.5, 1.0)
     Cs: tuple[float, ...] = (0.1, 1.0, 10.0)
     gammas: tuple[float, ...] = (0.1, 0.3, 1.0)
