@@ -1,0 +1,100 @@
+"""The study's analyses on synthetic data with a known answer, the report page, and (slow) the
+full `intentd report` on real EEGMMIDB."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon.config import parse_config
+from daemon.offline import analyses
+from daemon.offline.datasets import Event, Recording
+from daemon.offline.report_app import html_of, md_table
+
+FS = 160.0
+CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4", "P3", "Pz", "P4"]
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def run(seed: int, n_trials: int = 12) -> Recording:
+    """A 10 Hz rhythm on C4 for left, C3 for right trials (4 s), over white noise."""
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * FS), int(4 * FS)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    t = np.arange(total) / FS
+    events = []
+    for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
+        a = rest + k * (trial + rest)
+        col = CHANNELS.index("C4" if side == 0 else "C3")
+        x[a : a + trial, col] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+
+
+@pytest.fixture(scope="module")
+def split() -> tuple[list[Recording], list[Recording]]:
+    return [run(1), run(2)], [run(3)]
+
+
+BASE = parse_config({}, {}).engine
+
+
+@pytest.mark.parametrize("kind", ["tangent", "covariance", "raw"])
+def test_every_feature_kind_learns_the_rhythm(split, kind: str) -> None:
+    train, test = split
+    acc = analyses.held_out_accuracy(train, test, BASE, analyses.Setting(kind=kind, band=(8.0, 13.0)))
+    assert acc > 0.8
+
+
+def test_band_without_the_rhythm_is_near_chance(split) -> None:
+    train, test = split
+    acc = analyses.held_out_accuracy(train, test, BASE, analyses.Setting(band=(20.0, 40.0)))
+    assert acc < 0.7
+
+
+def test_regions_without_c3_c4_do_not_separate(split) -> None:
+    train, test = split
+    table = analyses.region_table(train, test, BASE, {"central": ("C3", "Cz", "C4"), "parietal": ("P3", "Pz", "P4")})
+    assert table["central"] > 0.8 and table["parietal"] < 0.7
+
+
+def test_mdm_through_its_live_evaluator(split) -> None:
+    train, test = split
+    assert analyses.held_out_accuracy(train, test, BASE, analyses.Setting(classifier="mdm", band=(8.0, 13.0))) > 0.8
+
+
+def test_probability_curve_aligns_on_cues() -> None:
+    rec = run(4, n_trials=4)
+    seq = np.arange(rec.n_samples)
+    p_right = np.full(rec.n_samples, 0.5)
+    for e in rec.events:  # a perfect detector 1 s after each cue
+        p_right[e.onset + 160 : e.onset + e.duration] = 1.0 if e.label == "right" else 0.0
+    t, p = analyses.probability_curve(p_right, seq, rec, before_s=2.0, after_s=5.0)
+    assert np.allclose(p[(t >= 1.0) & (t < 4.0)], 1.0) and np.allclose(p[(t < 1.0)], 0.5)
+
+
+def test_markdown_and_html() -> None:
+    md = "# T\n\n" + md_table(["a", "b"], [["x", 0.5]]) + "\n\n![p](p.png)\n"
+    assert "| x | 0.500 |" in md
+    page = html_of(md)
+    assert "<h1>T</h1>" in page and "<td>0.500</td>" in page and "<img src='p.png'>" in page
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+@pytest.mark.skipif(not (DATA / "MNE-eegbci-data/files/eegmmidb/1.0.0/S001/S001R11.edf").is_file(),
+                    reason="../shared/data absent")
+def test_report_on_real_data(tmp_path: Path) -> None:
+    out = tmp_path / "report"
+    proc = subprocess.run([sys.executable, "-m", "daemon", "report", "--subjects", "1", "--data-path",
+                           str(DATA), "--out", str(out), "--quick"], capture_output=True, text=True, timeout=3000)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
+                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
+        assert (out / name).stat().st_size > 0
+    assert "S001 [" in proc.stderr  # progress bar
