@@ -98,3 +98,12 @@ def test_report_on_real_data(tmp_path: Path) -> None:
                  "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
         assert (out / name).stat().st_size > 0
     assert "S001 [" in proc.stderr  # progress bar
+
+
+def test_baselines_learn_the_rhythm(split) -> None:
+    from daemon.offline.baselines import evaluate_baselines
+
+    train, test = split
+    acc = evaluate_baselines(train, test)
+    assert set(acc) == {"ts_svm_moabb", "csp_lda", "mdm"}
+    assert all(v > 0.8 for v in acc.values()), acc
