@@ -1,6 +1,7 @@
 """Bus layer: Zenoh sessions and the hand-off from Zenoh threads into asyncio. Knows wire, not features."""
 
 from daemon.bus.handoff import (
+    Backlog,
     Received,
     declare_loop_liveliness_subscriber,
     declare_loop_subscriber,
@@ -9,6 +10,7 @@ from daemon.bus.handoff import (
 from daemon.bus.session import open_session, session_scope, zenoh_config
 
 __all__ = [
+    "Backlog",
     "Received",
     "declare_loop_liveliness_subscriber",
     "declare_loop_subscriber",

@@ -12,6 +12,13 @@ from daemon.config.bus import BusConfig
 
 _log_initialised = False
 
+# Reconnection after a router restart (verified in tests/test_hardening_faults.py): Zenoh client
+# and peer sessions keep retrying their ``connect`` endpoints and re-declare subscribers,
+# publishers and liveliness tokens on the new link. Zenoh's default retry starts at 1 s and
+# backs off to 4 s; we start at 100 ms and cap at 1 s so a restarted router is found within
+# ~1 s. Applied only where the user's JSON5 file leaves ``connect/retry`` unset.
+RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2.0}
+
 
 def zenoh_config(bus: BusConfig) -> zenoh.Config:
     """Build a zenoh.Config: the optional JSON5 file first, then our keys on top."""
@@ -22,6 +29,8 @@ def zenoh_config(bus: BusConfig) -> zenoh.Config:
     if bus.listen:
         conf.insert_json5("listen/endpoints", json.dumps(bus.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    if json.loads(conf.get_json("connect/retry")) is None:
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     return conf
 
 
