@@ -4,6 +4,13 @@ Zenoh callbacks (foreign threads) only copy bytes and hand them to the loop; on 
 chunk is decoded and queued per stream (bounded, overflow counted); one processing task
 serves the streams round-robin, one chunk at a time, yielding between chunks so that timers
 (status, staleness, watchdog) keep their pace.
+
+Hardening (docs/security.md): what Zenoh threads hand to the loop is bounded
+(:class:`~daemon.bus.Backlog`), each stream's queue is bounded in chunks and bytes (excess is
+dropped and counted on the status topic), and after a silence longer than
+``service.stale_after_s`` the window refills before the next prediction, so no decision mixes
+in data from before an outage.
+A publish that fails (bus down) is counted and never stops the loop; Zenoh reconnects by itself.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import zenoh
 from threadpoolctl import threadpool_limits
 
 from daemon.bus import (
+    Backlog,
     Received,
     declare_loop_subscriber,
     open_session,
@@ -46,6 +54,8 @@ from daemon.wire.keys import (
 
 log = logging.getLogger("intentd.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
+MAX_PENDING_BYTES = 64 << 20  # per stream, besides service.queue_chunks
+BACKLOG_PER_QUEUE = 4  # samples in flight to the loop: this many times service.queue_chunks
 
 
 @dataclass
@@ -56,6 +66,8 @@ class StreamSlot:
     decision_pub: zenoh.Publisher
     status_pub: zenoh.Publisher
     pending: deque[tuple[EegChunk, float]] = field(default_factory=deque)
+    pending_bytes: int = 0
+    high_water: int = 0  # longest the queue has been
     last_query: float = 0.0
     stale_since: float | None = None
 
@@ -82,6 +94,9 @@ class IntentService:
         self.streams: dict[str, StreamSlot] = {}
         self.unroutable = 0  # payloads on keys that name no valid stream, or over max_streams
         self.reloads = {"ok": 0, "refused": 0}
+        self.publish_errors = 0  # puts that raised (e.g. the session is closing)
+        self.backlog = Backlog(BACKLOG_PER_QUEUE * cfg.service.queue_chunks)
+        self.info_backlog = Backlog(256)
         self.notifier = Notifier()
         self._wake = asyncio.Event()
         self._stop: asyncio.Event | None = None
@@ -106,8 +121,8 @@ class IntentService:
             self.zsession = open_session(self.cfg.bus)
         z = self.zsession
         subs = [
-            declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg),
-            declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info),
+            declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg, self.backlog),
+            declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
         ]
         token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Ask every source that is already running for its description (late join).
@@ -221,17 +236,20 @@ class IntentService:
             sess.last_rejection = f"EEG chunk refused: {exc}"
             return
         info = sess.info
-        if info is None or chunk.desc_id != info.desc_id:
+        if info is None or chunk.desc_id != info.desc_id or chunk.n_channels != len(info.channels):
             # Joined late, or the description changed: ask the source (at most once a second).
             now = time.monotonic()
             if now - slot.last_query > 1.0:
                 slot.last_query = now
                 assert self._loop is not None and self.zsession is not None
                 query_to_loop(self.zsession, info_key(self.cfg.bus.prefix, stream), self._loop, self._on_info)
-        if len(slot.pending) >= self.cfg.service.queue_chunks:
-            sess.reject("overflow", chunk.n_samples)
+        size = chunk.data.nbytes
+        if len(slot.pending) >= self.cfg.service.queue_chunks or slot.pending_bytes + size > MAX_PENDING_BYTES:
+            sess.skip(chunk, "overflow")
             return
         slot.pending.append((chunk, item.received))
+        slot.pending_bytes += size
+        slot.high_water = max(slot.high_water, len(slot.pending))
         self._wake.set()
 
     # -- processing --------------------------------------------------------------------------
@@ -247,11 +265,16 @@ class IntentService:
                         continue
                     busy = True
                     chunk, received = slot.pending.popleft()
+                    slot.pending_bytes -= chunk.data.nbytes
                     self._process(name, slot, chunk, received)
                     await asyncio.sleep(0)
 
     def _process(self, name: str, slot: StreamSlot, chunk: EegChunk, received: float) -> None:
         sess = slot.session
+        if sess.last_chunk_time is not None and received - sess.last_chunk_time > self.cfg.service.stale_after_s:
+            # Resuming after silence (router restart, source pause): the window holds data older
+            # than the staleness bound, so it refills before the next prediction.
+            sess.restart()
         try:
             out = sess.on_chunk(chunk, received)
         except Exception as exc:  # never let one stream's fault stop the service
@@ -264,8 +287,17 @@ class IntentService:
         if out is None or out.decision is None:
             return
         decision = out.decision.model_copy(update={"t_published": time.time()})
-        slot.decision_pub.put(decision.encode())
-        sess.latency.add(decision.t_published - received)
+        if self._put(slot.decision_pub, decision.encode()):
+            sess.latency.add(decision.t_published - received)
+
+    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> bool:
+        try:
+            publisher.put(payload)
+        except Exception:  # noqa: BLE001 - the bus failing must not stop the service
+            self.publish_errors += 1
+            log.warning("publish failed (%d so far)", self.publish_errors, exc_info=True)
+            return False
+        return True
 
     # -- timers ------------------------------------------------------------------------------
     async def _status_loop(self) -> None:
@@ -277,6 +309,14 @@ class IntentService:
     def publish_status(self) -> None:
         now = time.time()
         svc = self.cfg.service
+        prefix = self.cfg.bus.prefix
+        for key, n in self.backlog.take_dropped().items():
+            stream = stream_of(key, prefix)
+            slot = self.streams.get(stream) if stream else None
+            if slot is not None:
+                slot.session.rejected["backlog"] += n  # chunks dropped before decoding
+            else:
+                self.unroutable += n
         for name, slot in list(self.streams.items()):
             sess = slot.session
             last = sess.last_chunk_time
@@ -285,10 +325,10 @@ class IntentService:
                     log.info("stream %s is stale (no chunk for %.1f s)", name, now - last)
                 sess.stale = True
                 if now - last > svc.close_after_s:
-                    slot.status_pub.put(sess.status(now).encode())
+                    self._put(slot.status_pub, sess.status(now).encode())
                     self._close_stream(name)
                     continue
-            slot.status_pub.put(sess.status(now).encode())
+            self._put(slot.status_pub, sess.status(now).encode())
 
     async def _watchdog_loop(self) -> None:
         assert self.notifier.watchdog_interval is not None

@@ -24,6 +24,10 @@ from daemon.service.latency import LatencyWindow
 from daemon.wire import Decision, EegChunk, Status, StreamInfo
 from daemon.wire.eeg import DTYPE_NAMES
 
+# A chunk whose t0 differs from the previous chunk's end by more than this (seconds, source
+# clock) while its seq is contiguous is a clock jump: counted and logged; seq keeps the order.
+CLOCK_JUMP_S = 0.5
+
 
 @dataclass(frozen=True)
 class ChunkOutcome:
@@ -60,6 +64,7 @@ class StreamSession:
         self.error: str | None = None if model is not None else "no model for this stream"
         self.expected_seq: int | None = None
         self._gaps: deque[tuple[int, int]] = deque(maxlen=64)  # skipped [a, b) ranges
+        self._skipped: deque[tuple[int, int]] = deque(maxlen=4096)  # [a, b) already counted
         self.samples_in = 0
         self.dropped: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
@@ -70,17 +75,25 @@ class StreamSession:
         self.last_chunk_time: float | None = None
         self.stale = False
         self.last_rejection: str | None = None
+        self.clock_jumps = 0
+        self.resets = 0  # window restarts after silence (service) or by the caller
+        self._t_ref: tuple[int, float] | None = None  # (seq, t0) of the last chunk used
 
     # -- description and model -------------------------------------------------------------
     def on_info(self, info: StreamInfo) -> None:
-        """A (new) description: rebuild the channel map and engine when it changed."""
-        if self.info is not None and info.desc_id == self.info.desc_id and self.engine is not None:
+        """A (new) description: rebuild the channel map and engine when it changed.
+
+        A repeated description is a no-op; one that differs in anything (even under the same
+        ``desc_id``, a publisher bug) rebuilds, so columns never silently mean other channels.
+        """
+        if self.info is not None and info == self.info and (self.engine is not None or self.error):
             return
         changed = self.info is not None
         self.info = info
         self._build()
         if changed:
             self.expected_seq = None  # a new description restarts the stream
+            self._t_ref = None
 
     def set_model(self, model: Model) -> None:
         """Hot swap (reload). Signal state is kept when the DSP/feature settings are the same."""
@@ -129,6 +142,25 @@ class StreamSession:
         if n > 0:
             self.dropped[reason] += n
 
+    def skip(self, chunk: EegChunk, reason: str) -> None:
+        """Refuse a decoded chunk before it is processed (e.g. queue overflow): counted under
+        ``reason`` once; the hole it leaves is a gap for the window but not counted again."""
+        self.reject(reason, chunk.n_samples)
+        self._skipped.append((chunk.seq, chunk.seq + chunk.n_samples))
+
+    def _unexplained(self, a: int, b: int) -> int:
+        """Samples of the hole [a, b) not already counted by :meth:`skip`."""
+        counted = sum(max(0, min(b, y) - max(a, x)) for x, y in self._skipped)
+        while self._skipped and self._skipped[0][1] <= b:
+            self._skipped.popleft()
+        return max(0, (b - a) - counted)
+
+    def restart(self) -> None:
+        """Empty the signal window (predictions resume after warm-up)."""
+        if self.engine is not None:
+            self.engine.reset()
+            self.resets += 1
+
     def on_chunk(self, chunk: EegChunk, received: float, now: float | None = None) -> ChunkOutcome | None:
         """Process one decoded chunk; ``received``/``now`` are wall-clock seconds (for latency)."""
         n = chunk.n_samples
@@ -155,7 +187,7 @@ class StreamSession:
         if self.expected_seq is not None and seq != self.expected_seq:
             if seq > self.expected_seq:
                 self.gaps += 1
-                self._drop("gap", seq - self.expected_seq)
+                self._drop("gap", self._unexplained(self.expected_seq, seq))
                 self._gaps.append((self.expected_seq, seq))
                 self.engine.reset()
             else:
@@ -165,6 +197,11 @@ class StreamSession:
                 if overlap == n:
                     return None
                 data, seq = data[overlap:], seq + overlap
+        if self._t_ref is not None:
+            ref_seq, ref_t0 = self._t_ref
+            if abs(chunk.t0 - (ref_t0 + (chunk.seq - ref_seq) / info.sfreq)) > CLOCK_JUMP_S:
+                self.clock_jumps += 1
+        self._t_ref = (chunk.seq, chunk.t0)
         self.expected_seq = seq + len(data)
         self.samples_in += len(data)
         self.chunks += 1
