@@ -4,6 +4,13 @@ Zenoh callbacks only hand bytes to the loop (daemon.bus); everything else happen
 thread, between control batches, so the simulation needs no locks. The loop runs as many
 control ticks as the wall clock asks for, then sleeps; if it falls behind by more than
 ``MAX_LAG_S`` (a stalled machine) it skips ahead instead of bursting, and counts an overrun.
+
+Faults: an exception anywhere in a control batch (not only inside ``RobotSim.tick``, which
+brakes on its own faults) is reported as a fault (``fault: ...`` on the robot state, counted in
+``loop_faults``) and the loop keeps ticking, so the arm brakes smoothly instead of freezing
+where it was; after ``MAX_CONSECUTIVE_FAULTS`` failing batches in a row the loop gives up.
+The Zenoh session reconnects by itself after a router restart (daemon.bus.session); while the
+router is away the deciding daemon's liveliness token vanishes, so the arm holds.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ log = logging.getLogger("intentd.robot.adapter")
 
 MAX_LAG_S = 0.25
 SLEEP_S = 0.002
+MAX_CONSECUTIVE_FAULTS = 100
 
 
 class RobotAdapter:
@@ -50,6 +58,8 @@ class RobotAdapter:
         self.overruns = 0
         self.handler_errors = 0
         self.states_published = 0
+        self.loop_faults = 0
+        self._failing = 0  # consecutive failing control batches
         self.on_state: Callable[[RobotSim], None] | None = None  # hook, e.g. for tests
 
     # --- bus handlers (run on the loop thread) ------------------------------------------
@@ -106,13 +116,18 @@ class RobotAdapter:
                     self.overruns += 1
                     t0 = time.monotonic() - sim.t  # skip ahead: never burst to catch up
                     now = sim.t + sim.dt
-                while sim.t + 1e-9 < now:
-                    sim.tick()
-                    if self.recorder is not None:
-                        self.recorder.capture(sim.data)
-                    if sim.t + 1e-9 >= next_state:
-                        next_state += state_period
-                        self._publish_state(publisher)
+                try:
+                    while sim.t + 1e-9 < now:
+                        sim.tick()
+                        if self.recorder is not None:
+                            self.recorder.capture(sim.data)
+                        if sim.t + 1e-9 >= next_state:
+                            next_state += state_period
+                            self._publish_state(publisher)
+                    self._failing = 0
+                except Exception as exc:  # noqa: BLE001 - a fault stops the arm, never the loop
+                    self._loop_fault(exc)
+                    t0 = time.monotonic() - sim.t  # do not burst to catch up after a fault
                 await asyncio.sleep(SLEEP_S)
         finally:
             for sub in declared:
@@ -120,6 +135,16 @@ class RobotAdapter:
             if publisher is not None:
                 publisher.undeclare()
         return self.summary()
+
+    def _loop_fault(self, exc: Exception) -> None:
+        self.loop_faults += 1
+        self._failing += 1
+        message = f"control loop: {type(exc).__name__}: {exc}"
+        if self.sim.safety.fault != message:
+            log.exception("control loop fault; stopping the arm smoothly")
+        self.sim.safety.on_fault(message)
+        if self._failing >= MAX_CONSECUTIVE_FAULTS:
+            raise RuntimeError(f"{self._failing} control batches failed in a row") from exc
 
     def _publish_state(self, publisher) -> None:
         """Publish the robot state; a failure is logged and counted, the control loop goes on."""
@@ -139,6 +164,7 @@ class RobotAdapter:
         out.update(
             overruns=self.overruns,
             handler_errors=self.handler_errors,
+            loop_faults=self.loop_faults,
             states_published=self.states_published,
             t_sim=self.sim.t,
         )
