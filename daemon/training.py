@@ -183,7 +183,7 @@ def train_subject(
     recs = [select(r, CHANNEL_SETS[found.best.channels]) for r in recordings]
     items = [calibration_blocks(labelled_from_cues(r, -shift, shift)) for r in recs]
     prov = {
-        "labelling": {"source": "cue", "pre_s": -shift, "post_s": shift},
+        "labelling": {"source": "cue", "pre_s": 0.0 - shift, "post_s": shift},
         "channel_set": found.best.channels,
         "search": {
             "best": found.table()[0],
