@@ -1,0 +1,61 @@
+"""`intentd train` / `intentd evaluate` on intentd's own recordings (synthetic, no real data)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon.cli import main
+from daemon.model import load_model
+from daemon.offline.datasets import Event, Recording, save_npz
+
+FS = 160.0
+CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
+GRID = ["--channel-sets", "all", "--windows", "320", "--bands", "8-30", "--shifts", "0.5",
+        "--C", "1", "--gammas", "0.3", "--folds", "3"]
+
+
+def synthetic(seed: int, n_trials: int = 12) -> Recording:
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * FS), int(4 * FS)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    t = np.arange(total) / FS
+    events = []
+    for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
+        a = rest + k * (trial + rest)
+        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+
+
+def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    files = [save_npz(synthetic(s), tmp_path / f"run{s}.npz") for s in (1, 2, 3)]
+    model = tmp_path / "m.npz"
+    assert main(["train", "--dataset", "recording", "--file", str(files[0]), "--file", str(files[1]),
+                 "--out", str(model), *GRID]) == 0
+    m = load_model(model)
+    assert m.provenance["labelling"] == {"source": "cue", "pre_s": -0.5, "post_s": 0.5}
+    report = json.loads(Path(str(model) + ".report.json").read_text())
+    assert report["best"]["band"] == [8.0, 30.0]
+    assert sorted((c["C"], c["gamma_label"]) for c in report["grid"]) == [(0.1, "study 0.5"), (1.0, "0.3 x scale")]
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(model), "--dataset", "recording", "--file", str(files[2]),
+                 "--json", "--chunk", "32"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["n_trials"] == 12
+    assert summary["sample_accuracy"] > 0.9 and summary["decision_accuracy"] > 0.9
+    assert summary["published"]["n_outputs"] == -(-synthetic(3).n_samples // 32)
+    assert "stream [" in captured.err
+
+
+def test_unknown_run_is_refused(tmp_path: Path) -> None:
+    from daemon.offline.datasets import InvalidRequestError
+
+    with pytest.raises(InvalidRequestError):
+        main(["train", "--dataset", "eegmmidb", "--runs", "5", "--data-path", str(tmp_path),
+              "--out", str(tmp_path / "m.npz")])
