@@ -98,3 +98,54 @@ def test_sigkill_keeps_everything_but_the_last_second(endpoint: str, tmp_path: P
     assert [(e.onset, e.label) for e in rec.events] == [(0, "left"), (480, "right")]
     raw = to_mne(rec)
     assert raw.n_times == rec.n_samples and list(raw.annotations.description) == ["left", "right"]
+
+
+def test_mocap_through_the_recorder_gives_movement_events(endpoint: str, tmp_path: Path) -> None:
+    from daemon.offline.recorder import Recorder, mocap_events
+    from daemon.wire import encode_chunk
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_offline_labelling import reach, true_bounds
+
+    session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
+    rec_session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
+    moves = [("left", 2.0, 1.5), ("right", 6.0, 1.5)]
+    total = 10.0
+    recorder = Recorder(rec_session, "intentd", "mc", tmp_path / "mc")
+    try:
+        info = make_stream_info("mc", CHANNELS, FS, dtype="float32", source="test")
+        with StreamPublisher(session, "intentd", info) as pub:
+            mocap = session.declare_publisher("intentd/mc/mocap")
+            deadline = time.monotonic() + 20
+            while not (pub.eeg_publisher.matching_status.matching and mocap.matching_status.matching):
+                assert time.monotonic() < deadline, "recorder never subscribed"
+                time.sleep(0.01)
+            t_base = 1000.0
+            eeg = np.random.default_rng(0).standard_normal((int(total * FS), len(CHANNELS)))
+            for k in range(0, len(eeg), 32):
+                pub.publish(eeg[k : k + 32], t_base + k / FS)
+            tm = np.arange(0, total, 0.01)
+            hands = np.zeros((len(tm), 6))
+            for side, onset, dur in moves:
+                hands[:, 0 if side == "left" else 3] += reach(tm, onset, dur)
+            for j in range(0, len(tm), 10):
+                mocap.put(encode_chunk(hands[j : j + 10], j, t_base + tm[j], 0))
+            mocap.undeclare()
+        deadline = time.monotonic() + 20
+        while recorder.samples < len(eeg) or not (tmp_path / "mc" / "mocap.jsonl").exists() \
+                or len((tmp_path / "mc" / "mocap.jsonl").read_text().splitlines()) < len(tm) // 10:
+            assert time.monotonic() < deadline, "recorder did not receive everything"
+            time.sleep(0.02)
+    finally:
+        recorder.close()
+        rec_session.close()
+        session.close()
+    rec = load_recording(tmp_path / "mc")
+    events = mocap_events(tmp_path / "mc", rec)
+    assert [e.label for e in events] == ["left", "right"]
+    for e, (_, onset, dur) in zip(events, moves, strict=True):
+        # Default threshold: 20% of the 99th-percentile speed, both moves alike here.
+        peak = 1.875 * 0.3 / (dur / 2)  # peak speed of a minimum-jerk stroke
+        a, b = true_bounds(onset, dur, 0.2 * peak * 0.995)
+        assert abs((e.onset + 160) / FS - a) <= 0.02
+        assert abs((e.onset + e.duration) / FS - b) <= 0.02

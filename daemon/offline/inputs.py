@@ -32,6 +32,9 @@ def add_data_arguments(parser: argparse.ArgumentParser, default_runs: str) -> No
                         help="EDF/BDF/FIF/... file or intentd recording (repeatable)")
     parser.add_argument("--mapping", default='{"T1": "left", "T2": "right", "T0": "rest"}',
                         metavar="JSON", help="annotation -> left/right/rest for --dataset file")
+    parser.add_argument("--labels", choices=["cue", "mocap"], default="cue",
+                        help="trial spans from cue markers, or from the motion capture of "
+                             "intentd recordings (1 s before movement onset to its end)")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
 
 
@@ -55,11 +58,14 @@ def load_inputs(args: argparse.Namespace) -> list[Recording]:
     if args.dataset == "file":
         mapping = json.loads(args.mapping)
         return [load_file(p, mapping) for p in args.file]
-    from daemon.offline.recorder import load_recording
+    from daemon.offline.recorder import load_recording, mocap_events
 
     out = []
     for p in args.file:
-        out.append(load_npz(p) if str(p).endswith(".npz") else load_recording(p))
+        rec = load_npz(p) if str(p).endswith(".npz") else load_recording(p)
+        if getattr(args, "labels", "cue") == "mocap":
+            rec = Recording(rec.data, rec.sfreq, rec.channels, mocap_events(p, rec), rec.subject, rec.source)
+        out.append(rec)
     return out
 
 

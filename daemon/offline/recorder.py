@@ -231,6 +231,45 @@ def load_recording(path: str | Path) -> Recording:
                      meta.get("subject", ""), f"recording:{d.name}")
 
 
+def load_mocap(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Motion capture of a recording directory: (timestamps (m,), values (m, n_channels)).
+
+    Sample ``i`` of a chunk has time ``t0 + i * dt``, ``dt`` the median spacing of chunk starts
+    per sample. Raises FormatError when the directory holds no motion capture.
+    """
+    d = Path(path)
+    try:
+        heads = [json.loads(line) for line in (d / "mocap.jsonl").read_text().splitlines() if line.strip()]
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{d}: no readable motion capture: {exc}") from exc
+    if len(heads) < 2:
+        raise FormatError(f"{d}: fewer than two motion-capture chunks")
+    n_ch = heads[0]["n_channels"]
+    raw = np.fromfile(d / "mocap.f32", "<f4")
+    values = raw[: raw.size // n_ch * n_ch].reshape(-1, n_ch).astype(np.float64)
+    dt = float(np.median([(b["t0"] - a["t0"]) / a["n"] for a, b in zip(heads[:-1], heads[1:], strict=True)]))
+    t = np.concatenate([h["t0"] + np.arange(h["n"]) * dt for h in heads])[: len(values)]
+    return t, values[: len(t)]
+
+
+def mocap_events(path: str | Path, recording: Recording, pre_s: float = 1.0) -> list[Event]:
+    """Left/right events from 1 s (``pre_s``) before each movement onset to its end.
+
+    The mocap columns are the left hand's then the right hand's coordinates (half each); the
+    EEG grid's time origin is the first chunk's ``t0`` in ``eeg_t0.f64``.
+    """
+    from daemon.offline.labelling import mocap_segments
+
+    d = Path(path)
+    t, values = load_mocap(d)
+    pairs = np.fromfile(d / "eeg_t0.f64", "<f8").reshape(-1, 2)
+    half = values.shape[1] // 2
+    moves = mocap_segments(t, values[:, :half], values[:, half:], recording.sfreq, recording.n_samples,
+                           t0=float(pairs[0, 1] - pairs[0, 0] / recording.sfreq))
+    pre = int(round(pre_s * recording.sfreq))
+    return [Event(max(0, m.onset - pre), m.end - max(0, m.onset - pre), m.label) for m in moves]
+
+
 def to_mne(recording: Recording):
     """An ``mne.io.RawArray`` (volts) with the events as annotations."""
     import mne

@@ -61,6 +61,8 @@ def space_of(args: argparse.Namespace) -> SearchSpace:
 def run(args: argparse.Namespace) -> int:
     engine = load_config(args.config).engine
     recordings = load_inputs(args)
+    if args.labels == "mocap":
+        args.shifts = "0"  # mocap spans already start 1 s before the movement
     eprint(f"training on {describe(recordings)} ({sum(r.n_samples for r in recordings)} samples)")
     prov = {"dataset": args.dataset, "subject": recordings[0].subject, "source": describe(recordings),
             "runs": args.runs if args.dataset == "eegmmidb" else None}
