@@ -103,9 +103,7 @@ def test_sigkill_keeps_everything_but_the_last_second(endpoint: str, tmp_path: P
 def test_mocap_through_the_recorder_gives_movement_events(endpoint: str, tmp_path: Path) -> None:
     from daemon.offline.recorder import Recorder, mocap_events
     from daemon.wire import encode_chunk
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_offline_labelling import reach, true_bounds
+    from tests.test_offline_labelling import reach, true_bounds
 
     session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
     rec_session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))

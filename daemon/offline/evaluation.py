@@ -87,8 +87,8 @@ def stream_full_speed(
         if out is None or not out.outputs:
             continue
         m = len(out.outputs)
-        if ratio == 1.0:
-            pos = np.arange(a, a + m)
+        if ratio == 1.0:  # one output per input sample (the newest m if fewer came out)
+            pos = np.arange(b - m, b)
         else:  # resampling: the k-th output of the chunk ~ input sample a + (k+1) * ratio - 1
             pos = np.minimum(a + np.round((np.arange(m) + 1) * ratio).astype(np.int64) - 1, b - 1)
         s_seq.append(pos)
