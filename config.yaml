@@ -66,18 +66,18 @@ engine:  # signal path and classifier
   artifact:  # online artifact rejection (potato)
     # online Riemannian potato: abstain (reason artifact) on windows far from the clean centre (bool)
     enabled: false
-    # z-score of the log Riemannian distance above which a window is an artifact (float; > 0, <= 50)
+    # z-score of a field's log distance (Thompson metric) to its centre above which a window is an artifact (float; > 0, <= 50)
     threshold: 3.0
-    # seconds of complete windows whose robust (median/MAD) log-distance statistics start the potato (float; >= 1, <= 600)
-    calibration_s: 20.0
+    # seconds of complete windows whose log distances (outliers removed) start the potato's statistics (float; >= 1, <= 600)
+    calibration_s: 30.0
     # per-sample update rate of the centre and of the distance statistics from clean windows (0 = frozen) (float; >= 0, <= 1)
-    rate: 0.002
+    rate: 0.0002
   adaptation:  # unsupervised re-centring to session drift
     # unsupervised re-centring of the tangent-space reference on the incoming session (bool)
     enabled: false
-    # geodesic step alpha of a class mean towards the mean of each accepted block (0 = frozen) (float; >= 0, <= 1)
-    rate: 0.02
-    # update the session reference every N samples (one eigh per update, not per sample) (int; >= 1, <= 4096)
+    # per accepted window: weight of a window in its class centre (1/rate ~ memory in windows; 0 = frozen) (float; >= 0, <= 1)
+    rate: 0.0003
+    # block length in samples: the session reference and the potato's state update once per block (int; >= 1, <= 4096)
     every: 16
     # a window updates the mean of its predicted class only when max p exceeds this (class balance guard) (float; >= 0.5, <= 1.0)
     confidence: 0.6

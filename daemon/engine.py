@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from daemon.adaptation import OnlinePotato, Recentering, project
 from daemon.classifier import make_evaluator
+from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
 from daemon.decision import DecisionOutput, DecisionStage
 from daemon.dsp import SignalChain
@@ -121,27 +123,99 @@ class EngineCounters:
         self.abstained[reason] = self.abstained.get(reason, 0) + k
 
 
+class LiveAdaptation:
+    """Potato and re-centring state of one stream for one model (see ``daemon.adaptation``).
+
+    Blocks of ``every`` output samples are aligned to the stream's own sample count, so the
+    results do not depend on how the stream is chunked.
+    """
+
+    def __init__(self, model: Model, artifact: ArtifactConfig, adaptation: AdaptationConfig) -> None:
+        self.model_id = model.model_id
+        self.artifact, self.adaptation = artifact, adaptation
+        self.every = adaptation.every
+        sfreq = model.engine.dsp.sfreq
+        self.potato = (
+            OnlinePotato(model.reference, model.channels, artifact.threshold,
+                         max(1, round(artifact.calibration_s * sfreq)), artifact.rate)
+            if artifact.enabled else None
+        )
+        self.recentering = (
+            Recentering(model.reference, adaptation.rate, adaptation.confidence) if adaptation.enabled else None
+        )
+        self.isqrt = (
+            self.recentering.isqrt if self.recentering else TangentSpace(model.reference).isqrt
+        )
+        self.position = 0  # output samples seen (block alignment)
+        self.pending: list[tuple[np.ndarray, ...]] = []  # pieces of the current block
+
+    def commit(self) -> None:
+        """End of a block: the potato and the re-centring learn from all of its windows."""
+        if not self.pending:
+            return
+        covs, ld, artifact, logm, proba = (np.concatenate(a) for a in zip(*self.pending, strict=True))
+        self.pending = []
+        if self.potato is not None:
+            self.potato.commit(covs, ld, artifact)
+        if self.recentering is not None:
+            rec = self.recentering
+            if rec.update(logm, proba, rec.accept(proba, ~artifact)) is not None:
+                self.isqrt = rec.isqrt
+
+    def matches(self, model: Model, artifact: ArtifactConfig, adaptation: AdaptationConfig) -> bool:
+        return bool(model.model_id) and model.model_id == self.model_id \
+            and artifact == self.artifact and adaptation == self.adaptation
+
+
 class StreamEngine:
     """Stateful engine of one stream (channels already in the model's order, microvolts).
 
     ``process(x)`` takes (B, n) samples at ``fs_in`` and returns one prediction and one
     decision per output sample at the model rate (160 per second).
+
+    ``artifact`` / ``adaptation`` override the model's ``engine.artifact`` / ``engine.adaptation``
+    (issue 8). With both disabled the live path is the plain engine's, bit for bit. Their state
+    lives in ``self.live``, which travels with ``self.cov``: an engine given another engine's
+    ``cov`` (a model hot reload keeping the signal state) adopts that state only when the model
+    (``model_id``) and these settings are the same; otherwise it starts afresh.
     """
 
     def __init__(
-        self, model: Model, fs_in: float, decision: DecisionConfig | None = None, fast: bool = False
+        self, model: Model, fs_in: float, decision: DecisionConfig | None = None, fast: bool = False,
+        *, artifact: ArtifactConfig | None = None, adaptation: AdaptationConfig | None = None,
     ) -> None:
         self.model = model
         self.engine = model.engine
         self.fs_in = fs_in
         n = model.n_channels
+        art = artifact if artifact is not None else self.engine.artifact
+        ada = adaptation if adaptation is not None else self.engine.adaptation
+        self.evaluator = make_evaluator(model.classifier, model.params, fast=fast)
+        self.live: LiveAdaptation | None = None
+        if art.enabled or ada.enabled:
+            if self.engine.features.kind != "tangent" or self.evaluator.input_kind == "matrix":
+                raise ValueError("artifact rejection and re-centring need tangent-space features")
+            self.live = LiveAdaptation(model, art, ada)
         self.chain = make_chain(self.engine, n, fs_in)
         self.cov = make_covariance(self.engine, n)
         self.tangent = TangentSpace(model.reference) if self.engine.features.kind == "tangent" else None
-        self.evaluator = make_evaluator(model.classifier, model.params, fast=fast)
         d = decision or self.engine.decision
         self.stage = DecisionStage(d.threshold, d.queue, d.majority)
         self.counters = EngineCounters()
+
+    @property
+    def cov(self) -> SlidingCovariance:
+        return self._cov
+
+    @cov.setter
+    def cov(self, cov: SlidingCovariance) -> None:
+        self._cov = cov
+        if self.live is None:
+            return
+        old = getattr(cov, "live_adaptation", None)
+        if isinstance(old, LiveAdaptation) and old.matches(self.model, self.live.artifact, self.live.adaptation):
+            self.live = old
+        cov.live_adaptation = self.live
 
     def reset(self) -> None:
         """Start over (after a gap): the window refills before predictions resume."""
@@ -191,6 +265,10 @@ class StreamEngine:
             if len(y) == 0:
                 continue
             covs, complete = self.cov.update(y)
+            if self.live is not None:
+                decisions.extend(self._process_live(covs, complete, probas))
+                index.append(np.arange(a, b) if self.chain.resampler.passthrough else np.full(len(y), b - 1))
+                continue
             proba = np.full((len(y), 2), np.nan)
             good = np.zeros(len(y), dtype=bool)
             flat = np.zeros(len(y), dtype=bool)
@@ -218,3 +296,65 @@ class StreamEngine:
             decisions=decisions,
             index=np.concatenate(index) if index else np.zeros(0, dtype=np.int64),
         )
+
+    # -- issue 8: potato and re-centring ---------------------------------------------------
+    def _process_live(self, raw: np.ndarray, complete: np.ndarray, probas: list) -> list[DecisionOutput]:
+        live = self.live
+        out: list[DecisionOutput] = []
+        m = len(raw)
+        start = 0
+        while start < m:
+            stop = min(m, start + live.every - live.position % live.every)
+            p, reasons = self._live_block(raw[start:stop], complete[start:stop])
+            probas.append(p)
+            for i in range(stop - start):
+                if reasons[i] is None:
+                    d = self.stage.step(p[i])
+                    self.counters.predictions += 1
+                else:
+                    d = self.stage.step(None, reasons[i])
+                    self.counters.abstain(reasons[i])
+                out.append(d)
+            live.position += stop - start
+            if live.position % live.every == 0:
+                live.commit()
+            start = stop
+        return out
+
+    def _live_block(self, raw: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
+        live = self.live
+        b = len(raw)
+        proba = np.full((b, 2), np.nan)
+        reasons: list[str | None] = ["warmup"] * b
+        sel = np.flatnonzero(complete)
+        if sel.size == 0:
+            return proba, reasons
+        flat = degenerate(raw[sel])
+        self.counters.flat_windows += int(flat.sum())
+        ok = sel[~flat]
+        for i in sel[flat]:
+            reasons[i] = "invalid_window"
+        if ok.size == 0:
+            return proba, reasons
+        covs = regularized(raw[ok], self.engine)
+        t, valid, logm = project(live.isqrt, covs)
+        self.counters.not_spd_windows += int((~valid).sum())
+        for i in ok[~valid]:
+            reasons[i] = "invalid_window"
+        good = ok[valid]
+        if good.size == 0:
+            return proba, reasons
+        tv, lv = t[valid], logm[valid]
+        p = self.evaluator.predict_proba(tv)
+        proba[good] = p
+        cv = covs[valid]
+        if live.potato is not None:
+            artifact, ld = live.potato.flag(cv)
+        else:
+            artifact, ld = np.zeros(len(good), dtype=bool), np.zeros((len(good), 0))
+        for j, i in enumerate(good):
+            reasons[i] = "artifact" if artifact[j] else None
+        proba[good[artifact]] = np.nan  # abstentions carry no probabilities
+        # State updates wait for the end of the block, so chunking does not change results.
+        live.pending.append((cv, ld, artifact, lv if live.recentering is not None else lv[:0], p))
+        return proba, reasons

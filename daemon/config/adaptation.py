@@ -15,14 +15,15 @@ class ArtifactConfig(Section):
         False, description="online Riemannian potato: abstain (reason artifact) on windows far from the clean centre"
     )
     threshold: float = Field(
-        3.0, gt=0, le=50, description="z-score of the log Riemannian distance above which a window is an artifact"
+        3.0, gt=0, le=50,
+        description="z-score of a field's log distance (Thompson metric) to its centre above which a window is an artifact",
     )
     calibration_s: float = Field(
-        20.0, ge=1, le=600,
-        description="seconds of complete windows whose robust (median/MAD) log-distance statistics start the potato",
+        30.0, ge=1, le=600,
+        description="seconds of complete windows whose log distances (outliers removed) start the potato's statistics",
     )
     rate: float = Field(
-        0.002, ge=0, le=1,
+        0.0002, ge=0, le=1,
         description="per-sample update rate of the centre and of the distance statistics from clean windows (0 = frozen)",
     )
 
@@ -32,11 +33,12 @@ class AdaptationConfig(Section):
         False, description="unsupervised re-centring of the tangent-space reference on the incoming session"
     )
     rate: float = Field(
-        0.02, ge=0, le=1,
-        description="geodesic step alpha of a class mean towards the mean of each accepted block (0 = frozen)",
+        0.0003, ge=0, le=1,
+        description="per accepted window: weight of a window in its class centre (1/rate ~ memory in windows; 0 = frozen)",
     )
     every: int = Field(
-        16, ge=1, le=4096, description="update the session reference every N samples (one eigh per update, not per sample)"
+        16, ge=1, le=4096,
+        description="block length in samples: the session reference and the potato's state update once per block",
     )
     confidence: float = Field(
         0.6, ge=0.5, le=1.0,
