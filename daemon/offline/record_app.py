@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 
 from daemon.bus import open_session
 from daemon.config import BusConfig, load_config
@@ -37,9 +38,18 @@ def run(args: argparse.Namespace) -> int:
     try:
         rec = Recorder(session, bus.prefix, args.stream, args.out, args.flush)
         print(f"recording {bus.prefix}/{args.stream} into {args.out}", file=sys.stderr, flush=True)
-        stop.wait(args.duration)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set() and not rec.failed:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                break
+            stop.wait(0.2 if left is None else min(0.2, left))
         rec.close()
         print(f"{rec.samples} samples, {rec.markers} markers, {rec.rejected} rejected", file=sys.stderr)
     finally:
         session.close()
+    if rec.error:
+        print(f"intentd record: error: {rec.error} (the {rec.samples} samples written stay readable)",
+              file=sys.stderr)
+        return 1
     return 0

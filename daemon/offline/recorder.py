@@ -21,6 +21,7 @@ the markers (``seq`` -> onset, or their time ``t`` matched to the chunk timestam
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -54,6 +55,7 @@ class Recorder:
         self.samples = 0  # rows written to eeg.f32
         self.markers = 0
         self.rejected = 0
+        self.error: str | None = None  # why writing stopped (e.g. disk full); None while healthy
         self._base: int | None = None  # stream seq of row 0 (the first chunk recorded)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -152,16 +154,26 @@ class Recorder:
                 kind, payload = self._q.get(timeout=self.flush_s)
             except queue.Empty:
                 kind = None
-            if kind is not None:
-                try:
-                    handlers[kind](payload)
-                except (WireError, ValueError):
-                    self.rejected += 1
-            if time.monotonic() - last_flush >= self.flush_s or kind is None:
-                self.flush()
-                last_flush = time.monotonic()
+            try:
+                if kind is not None:
+                    try:
+                        handlers[kind](payload)
+                    except (WireError, ValueError):
+                        self.rejected += 1
+                if time.monotonic() - last_flush >= self.flush_s or kind is None:
+                    self.flush()
+                    last_flush = time.monotonic()
+            except OSError as exc:
+                # Disk full, device gone...: stop writing; what was flushed stays readable.
+                self.error = f"writing {self.out} failed: {exc.strerror or exc}"
+                self._stop.set()
+                return
             if self._stop.is_set() and self._q.empty():
                 return
+
+    @property
+    def failed(self) -> bool:
+        return self.error is not None
 
     def flush(self) -> None:
         for f in self._files.values():
@@ -175,9 +187,14 @@ class Recorder:
         self._subs = []
         self._stop.set()
         self._thread.join()
-        self.flush()
         for f in self._files.values():
-            f.close()
+            try:
+                f.flush()
+                os.fsync(f.fileno())
+            except OSError as exc:
+                self.error = self.error or f"writing {self.out} failed: {exc.strerror or exc}"
+            with contextlib.suppress(OSError):  # unwritable buffer: already reported in self.error
+                f.close()
         self._files = {}
 
 
