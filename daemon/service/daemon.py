@@ -363,6 +363,9 @@ class IntentService:
             except ConfigError as exc:
                 log.error("reload refused, keeping the running configuration: %s", exc)
                 return False
+            except ValueError as exc:  # e.g. a file that is not UTF-8 (load_config lets it through)
+                log.error("reload refused, keeping the running configuration: %s: %s", self.config_path, exc)
+                return False
             if cfg.bus != self.cfg.bus:
                 log.warning("bus settings changed: they take effect on restart only")
                 cfg = cfg.model_copy(update={"bus": self.cfg.bus})

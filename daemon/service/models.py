@@ -36,7 +36,7 @@ class ModelRegistry:
     def resolve(self, stream: str, subject: str = "") -> tuple[Model | None, str | None]:
         """(model, None) or (None, reason). The first existing candidate decides."""
         for path in self.candidates(stream, subject):
-            if path.exists():
+            if path.is_file():
                 try:
                     return self.load(path), None
                 except ArtifactError as exc:
@@ -55,6 +55,12 @@ class ModelRegistry:
             self.errors[str(path)] = str(exc)
             log.error("model refused: %s", exc)
             raise
+        except Exception as exc:  # noqa: BLE001 - a loader bug must refuse the file, not kill the daemon
+            # Found by fuzz/run.py (model_file): load_model can raise e.g. TypeError on a forged file.
+            msg = f"{path}: unreadable model file ({type(exc).__name__}: {exc})"
+            self.errors[str(path)] = msg
+            log.error("model refused: %s", msg)
+            raise ArtifactError(msg) from None
         self.errors.pop(str(path), None)
         self._cache[path] = (key, model)
         log.info("model loaded: %s (%s, %d channels, %s)", path, model.model_id[:19], model.n_channels,
