@@ -1,0 +1,115 @@
+"""Property-based tests (hypothesis): the short version of fuzz/run.py in the default run.
+
+Every decoder that reads bytes from the bus, the robot's safety gate, config and model loading
+take arbitrary input and either accept it or raise their one specified error (counted by kind);
+anything else fails. The long coverage-guided run (atheris, >= 100k inputs per target) is
+``python fuzz/run.py``. Two findings in code owned elsewhere are pinned as strict xfails.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from daemon.config import ConfigError, load_config
+from daemon.model import ArtifactError, load_model
+from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_chunk
+from fuzz.targets import TARGETS, model_input
+
+FAST = ["chunk", "info", "marker", "decision", "estop", "robot_state", "status", "robot_commands"]
+SLOW = ["config", "model_registry"]  # a file per input
+OUTCOMES: dict[str, Counter[str]] = {}
+
+
+def _check(name: str, data: bytes) -> None:
+    outcome = TARGETS[name](data)  # raises on anything but the specified rejection
+    assert outcome == "ok" or outcome.startswith("rejected:")
+    OUTCOMES.setdefault(name, Counter())[outcome] += 1
+
+
+@pytest.mark.parametrize("name", FAST)
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.binary(max_size=600))
+def test_bus_decoders_never_crash(name, data):
+    _check(name, data)
+
+
+@pytest.mark.parametrize("name", SLOW)
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.binary(max_size=600))
+def test_config_and_daemon_model_loading_never_crash(name, data, tmp_path_factory):
+    _check(name, data)
+
+
+def test_every_target_saw_acceptances_and_rejections():
+    """The generated inputs reach both sides of each decoder (so the runs above are not vacuous)."""
+    for name in FAST + SLOW:
+        c = OUTCOMES.get(name, Counter())
+        rejected = sum(v for k, v in c.items() if k.startswith("rejected:"))
+        print(name, dict(c))
+        assert c["ok"] > 0 and rejected > 0, (name, dict(c))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    arr=hnp.arrays(st.sampled_from(["<f4", "<f8", "<i2", "<i4"]), hnp.array_shapes(min_dims=2, max_dims=2, max_side=40)),
+    seq=st.integers(0, 2**64 - 1), t0=st.floats(allow_nan=False, allow_infinity=False),
+    desc=st.integers(0, 2**32 - 1),
+)
+def test_chunk_round_trip(arr, seq, t0, desc):
+    dtype = {"<f4": "float32", "<f8": "float64", "<i2": "int16", "<i4": "int32"}[arr.dtype.str]
+    payload = encode_chunk(arr, seq, t0, desc, dtype)
+    c = decode_chunk(payload)
+    assert (c.seq, c.t0, c.desc_id) == (seq, t0, desc)
+    np.testing.assert_array_equal(c.data, arr)
+    for cut in (1, 7, len(payload) - 33):  # every truncation is a typed rejection
+        with pytest.raises(WireError):
+            decode_chunk(payload[: len(payload) - max(1, cut)])
+
+
+@settings(max_examples=200, deadline=None)
+@given(p=st.floats(0, 1), label=st.sampled_from(["left", "right", "none"]), seq=st.integers(0, 2**63),
+       t=st.floats(-1e12, 1e12), extra=st.dictionaries(st.text(max_size=8), st.integers(), max_size=3))
+def test_decision_round_trip_and_unknown_fields(p, label, seq, t, extra):
+    d = Decision(stream="s", label=label, p_left=p, p_right=1.0 - p, reason="ok", votes_left=1, votes_right=2,
+                 seq=seq, t_source=t, t_published=t)
+    obj = {**extra, **json.loads(d.encode())}
+    assert decode_json(json.dumps(obj).encode(), Decision) == d
+
+
+# -- findings in code owned elsewhere (pinned; strict: they flip to failures once fixed) ----------
+
+@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
+                   reason="daemon/config load_config lets UnicodeDecodeError out for a non-UTF-8 file "
+                          "(found by fuzz/run.py config_bytes); the daemon's reload catches it")
+def test_non_utf8_config_is_a_config_error(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_bytes(b"\xff\xfe bus: {}")
+    with pytest.raises(ConfigError):
+        load_config(p, {})
+
+
+@pytest.mark.xfail(strict=True, raises=TypeError,
+                   reason="daemon/model load_model raises TypeError for a forged file whose hashes match "
+                          "but channels is a number (found by fuzz/run.py model_file); ModelRegistry refuses it")
+def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
+    from daemon.model.artifact import _content_id, _sha
+    from fuzz.targets import _npz, good_model_arrays
+
+    good = good_model_arrays()
+    meta = json.loads(good["__meta__"].tobytes())
+    meta.pop("model_id")
+    meta["channels"] = 5
+    arrays = {k: v for k, v in good.items() if k != "__meta__"}
+    meta["arrays"] = {k: {"shape": list(a.shape), "dtype": a.dtype.str, "sha256": _sha(a)} for k, a in arrays.items()}
+    meta["model_id"] = _content_id(meta, arrays)
+    (tmp_path / "m.npz").write_bytes(_npz({"__meta__": np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays}))
+    assert model_input(b"\x00") == b""  # (the harness's raw mode)
+    with pytest.raises(ArtifactError):
+        load_model(tmp_path / "m.npz")
