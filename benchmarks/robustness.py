@@ -1,0 +1,166 @@
+"""Issue 8: decision accuracy and abstention with and without the potato and re-centring.
+
+    python benchmarks/robustness.py [--data ../shared/data] [--subjects 1,2,3,4] [--jobs 2]
+
+Prints JSON. Per subject, through the live engine (``StreamEngine.process`` in 32-sample
+chunks, the daemon's path), for each protocol and each of four settings (``off``, ``potato``,
+``recentering``, ``both``):
+
+- ``within``: train executed runs 3+7, test run 11;
+- ``shift``: train executed 3+7, test imagined run 12 (``exec_to_imag``), and the reverse,
+  train imagined 4+8, test executed run 11 (``imag_to_exec``);
+- ``artifacts``: the ``within`` test run with blinks, EMG bursts and electrode pops injected
+  at known times (``daemon.adaptation.inject``; seed = subject).
+
+Decision accuracy (docs/adaptation.md): per left/right trial, the majority of the engine's
+non-``none`` decisions emitted while the trial's cue is on (onset to end) vs the trial's label;
+a trial without any decision (or a tie) is an abstention, counted in ``abstain`` and left out
+of the accuracy. Training: ``fit_model`` on cue labels (cue onset to end), default engine
+configuration with ``train_stride`` 16 (the model the issue-5 search would pick is not used:
+a fixed pipeline for every subject).
+
+``mean``: over subjects (``shift`` over both directions too), each
+``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SETTINGS = ("off", "potato", "recentering", "both")
+CHUNK = 32
+
+
+def trial_decisions(decisions, events, n_out: int) -> tuple[int, int, int]:
+    """(correct, decided, trials) over the left/right trials of a run."""
+    labels = np.array([d.label for d in decisions])
+    correct = decided = trials = 0
+    for ev in events:
+        if ev.label not in ("left", "right"):
+            continue
+        trials += 1
+        span = labels[ev.onset : min(n_out, ev.onset + ev.duration)]
+        n_l, n_r = int(np.sum(span == "left")), int(np.sum(span == "right"))
+        if n_l == n_r:
+            continue
+        decided += 1
+        correct += int(("left" if n_l > n_r else "right") == ev.label)
+    return correct, decided, trials
+
+
+def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
+    from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
+    from daemon.engine import StreamEngine
+
+    art = ArtifactConfig(enabled=setting in ("potato", "both"))
+    ada = AdaptationConfig(enabled=setting in ("recentering", "both"))
+    eng = StreamEngine(model, sfreq, artifact=art, adaptation=ada)
+    decisions = []
+    for i in range(0, len(data), CHUNK):
+        decisions.extend(eng.process(data[i : i + CHUNK]).decisions)
+    info = {"artifact_windows": int(eng.counters.abstained.get("artifact", 0))}
+    if eng.live is not None and eng.live.recentering is not None:
+        info["reference_moved"] = round(
+            float(eng.live.recentering.distance_to(model.reference)), 4
+        )
+    return decisions, info
+
+
+def evaluate(model, rec, data: np.ndarray) -> dict:
+    out = {}
+    for setting in SETTINGS:
+        decisions, info = run_engine(model, data, rec.sfreq, setting)
+        c, d, t = trial_decisions(decisions, rec.events, len(decisions))
+        out[setting] = {
+            "accuracy": round(c / d, 4) if d else None,
+            "abstain": round(1 - d / t, 4) if t else None,
+            "trials": t,
+            "decided": d,
+            "correct": c,
+            **info,
+        }
+    return out
+
+
+def subject_report(args: tuple[int, str]) -> dict:
+    subject, data_path = args
+    from threadpoolctl import threadpool_limits
+
+    from daemon.adaptation.inject import inject
+    from daemon.config import parse_config
+    from daemon.offline.datasets import load_eegmmidb
+    from daemon.training import fit_model, labelled_from_cues
+
+    t0 = time.perf_counter()
+    engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine
+    with threadpool_limits(1):
+        runs = {r: load_eegmmidb(subject, [r], data_path)[0] for r in (3, 4, 7, 8, 11, 12)}
+        executed = fit_model([labelled_from_cues(runs[r]) for r in (3, 7)], engine).model
+        imagined = fit_model([labelled_from_cues(runs[r]) for r in (4, 8)], engine).model
+        test = runs[11]
+        noisy, events = inject(test.data, test.sfreq, test.channels, seed=subject, kinds=("blink", "emg", "pop"))
+        report = {
+            "within": evaluate(executed, test, test.data),
+            "shift": {
+                "exec_to_imag": evaluate(executed, runs[12], runs[12].data),
+                "imag_to_exec": evaluate(imagined, test, test.data),
+            },
+            "artifacts": evaluate(executed, test, noisy),
+        }
+    report["injected"] = {k: sum(e.kind == k for e in events) for k in ("blink", "emg", "pop")}
+    report["seconds"] = round(time.perf_counter() - t0, 1)
+    return report
+
+
+def _mean(values) -> float | None:
+    v = [x for x in values if x is not None]
+    return round(float(np.mean(v)), 4) if v else None
+
+
+def summarise(per_subject: dict) -> dict:
+    cells = {"within": [], "shift": [], "artifacts": []}
+    for rep in per_subject.values():
+        cells["within"].append(rep["within"])
+        cells["shift"].extend(rep["shift"].values())
+        cells["artifacts"].append(rep["artifacts"])
+    mean = {}
+    for key, rows in cells.items():
+        mean[key] = {
+            "off": _mean(r["off"]["accuracy"] for r in rows),
+            "on": _mean(r["both"]["accuracy"] for r in rows),
+            "abstain_on": _mean(r["both"]["abstain"] for r in rows),
+            "abstain_off": _mean(r["off"]["abstain"] for r in rows),
+            "potato": _mean(r["potato"]["accuracy"] for r in rows),
+            "recentering": _mean(r["recentering"]["accuracy"] for r in rows),
+            "abstain_potato": _mean(r["potato"]["abstain"] for r in rows),
+            "abstain_recentering": _mean(r["recentering"]["abstain"] for r in rows),
+        }
+    return mean
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    ap.add_argument("--subjects", default="1,2,3,4")
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args(argv)
+    subjects = [int(s) for s in a.subjects.split(",")]
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+        reports = list(pool.map(subject_report, [(s, a.data) for s in subjects]))
+    per_subject = {str(s): r for s, r in zip(subjects, reports, strict=True)}
+    print(json.dumps({"mean": summarise(per_subject), "subjects": per_subject}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
