@@ -274,9 +274,9 @@ def model_input(data: bytes) -> bytes | None:
     """A model file: raw bytes, a valid file with byte edits, or a *forged* file whose metadata
     and arrays are fuzzed but whose manifest and id are recomputed (so checks go deep)."""
     b = Bytes(data)
-    mode = b.byte() % 3
+    mode = b.byte() % 3  # 0: forged (zero bytes keep the valid file), 1: byte edits, 2: raw bytes
     good = good_model_arrays()
-    if mode == 0:
+    if mode == 2:
         raw = b.rest()
     elif mode == 1:
         raw = bytearray(_npz(good))
@@ -287,7 +287,7 @@ def model_input(data: bytes) -> bytes | None:
         meta = json.loads(good["__meta__"].tobytes())
         meta.pop("model_id")
         for key in ("channels", "classifier", "engine", "format_version"):
-            if b.byte() % 3 == 0:
+            if b.byte() % 3 == 1:
                 meta[key] = b.value()
         arrays = {k: v for k, v in good.items() if k != "__meta__"}
         for key in list(arrays):

@@ -20,7 +20,7 @@ from hypothesis.extra import numpy as hnp
 from daemon.config import ConfigError, load_config
 from daemon.model import ArtifactError, load_model
 from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_chunk
-from fuzz.targets import TARGETS, model_input
+from fuzz.targets import TARGETS
 
 FAST = ["chunk", "info", "marker", "decision", "estop", "robot_state", "status", "robot_commands"]
 SLOW = ["config", "model_registry"]  # a file per input
@@ -110,6 +110,6 @@ def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
     meta["arrays"] = {k: {"shape": list(a.shape), "dtype": a.dtype.str, "sha256": _sha(a)} for k, a in arrays.items()}
     meta["model_id"] = _content_id(meta, arrays)
     (tmp_path / "m.npz").write_bytes(_npz({"__meta__": np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays}))
-    assert model_input(b"\x00") == b""  # (the harness's raw mode)
+
     with pytest.raises(ArtifactError):
         load_model(tmp_path / "m.npz")
