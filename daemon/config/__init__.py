@@ -84,6 +84,8 @@ def load_config(path: str | Path | None, environ: Mapping[str, str] | None = Non
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read config {p}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
     try:
         tree = yaml.safe_load(text)
     except yaml.YAMLError as exc:

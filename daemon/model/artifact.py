@@ -164,11 +164,19 @@ def _from_contents(contents: dict[str, np.ndarray], where: str) -> Model:
     params = {k[4:]: v for k, v in contents.items() if k.startswith("clf.")}
     if "reference" not in contents:
         raise ArtifactError(f"{where}: no reference matrix")
+    # The checksums only prove integrity, not intent: a forged file can be self-consistent.
+    channels = meta.get("channels")
+    if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
+        raise ArtifactError(f"{where}: channels must be a list of names")
+    if not isinstance(meta.get("classifier"), str):
+        raise ArtifactError(f"{where}: classifier kind must be a string")
+    if not isinstance(meta.get("provenance", {}), dict):
+        raise ArtifactError(f"{where}: provenance must be a mapping")
     model = Model(
-        channels=tuple(meta.get("channels") or ()),
+        channels=tuple(channels),
         engine=engine,
         reference=contents["reference"],
-        classifier=str(meta.get("classifier")),
+        classifier=meta["classifier"],
         params=params,
         provenance=meta.get("provenance") or {},
         model_id=claimed,
