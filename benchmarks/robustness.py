@@ -15,9 +15,10 @@ chunks, the daemon's path), for each protocol and each of four settings (``off``
 Decision accuracy (docs/adaptation.md): per left/right trial, the majority of the engine's
 non-``none`` decisions emitted while the trial's cue is on (onset to end) vs the trial's label;
 a trial without any decision (or a tie) is an abstention, counted in ``abstain`` and left out
-of the accuracy. Training: ``fit_model`` on cue labels (cue onset to end), default engine
-configuration with ``train_stride`` 16 (the model the issue-5 search would pick is not used:
-a fixed pipeline for every subject).
+of the accuracy. Training: ``fit_model`` on cue labels (cue onset to end) with the issue-5
+calibration blocks (``daemon.training.calibration_blocks``: Platt folds of whole blocks of
+trials), default engine configuration with ``train_stride`` 16 (the model the issue-5 search
+would pick is not used: a fixed pipeline for every subject).
 
 ``mean``: over subjects (``shift`` over both directions too), each
 ``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}``.
@@ -99,14 +100,16 @@ def subject_report(args: tuple[int, str]) -> dict:
     from daemon.adaptation.inject import inject
     from daemon.config import parse_config
     from daemon.offline.datasets import load_eegmmidb
-    from daemon.training import fit_model, labelled_from_cues
+    from daemon.training import calibration_blocks, fit_model, labelled_from_cues
 
     t0 = time.perf_counter()
     engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine
     with threadpool_limits(1):
         runs = {r: load_eegmmidb(subject, [r], data_path)[0] for r in (3, 4, 7, 8, 11, 12)}
-        executed = fit_model([labelled_from_cues(runs[r]) for r in (3, 7)], engine).model
-        imagined = fit_model([labelled_from_cues(runs[r]) for r in (4, 8)], engine).model
+        def fit(rs):
+            return fit_model([calibration_blocks(labelled_from_cues(runs[r])) for r in rs], engine).model
+
+        executed, imagined = fit((3, 7)), fit((4, 8))
         test = runs[11]
         noisy, events = inject(test.data, test.sfreq, test.channels, seed=subject, kinds=("blink", "emg", "pop"))
         report = {
