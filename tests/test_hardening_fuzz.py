@@ -3,7 +3,7 @@
 Every decoder that reads bytes from the bus, the robot's safety gate, config and model loading
 take arbitrary input and either accept it or raise their one specified error (counted by kind);
 anything else fails. The long coverage-guided run (atheris, >= 100k inputs per target) is
-``python fuzz/run.py``. Two findings in code owned elsewhere are pinned as strict xfails.
+``python fuzz/run.py``. Its two findings (non-UTF-8 config, forged model metadata) are regression tests.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_c
 from fuzz.targets import TARGETS
 
 FAST = ["chunk", "info", "marker", "decision", "estop", "robot_state", "status", "robot_commands"]
-SLOW = ["config", "model_registry"]  # a file per input
+SLOW = ["config", "config_bytes", "model_registry"]  # a file per input
 OUTCOMES: dict[str, Counter[str]] = {}
 
 
@@ -83,11 +83,8 @@ def test_decision_round_trip_and_unknown_fields(p, label, seq, t, extra):
     assert decode_json(json.dumps(obj).encode(), Decision) == d
 
 
-# -- findings in code owned elsewhere (pinned; strict: they flip to failures once fixed) ----------
+# -- regressions of the fuzz findings (fixed in daemon/config and daemon/model) ------------------
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="daemon/config load_config lets UnicodeDecodeError out for a non-UTF-8 file "
-                          "(found by fuzz/run.py config_bytes); the daemon's reload catches it")
 def test_non_utf8_config_is_a_config_error(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_bytes(b"\xff\xfe bus: {}")
@@ -95,9 +92,6 @@ def test_non_utf8_config_is_a_config_error(tmp_path):
         load_config(p, {})
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="daemon/model load_model raises TypeError for a forged file whose hashes match "
-                          "but channels is a number (found by fuzz/run.py model_file); ModelRegistry refuses it")
 def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
     from daemon.model.artifact import _content_id, _sha
     from fuzz.targets import _npz, good_model_arrays
@@ -113,3 +107,17 @@ def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
 
     with pytest.raises(ArtifactError):
         load_model(tmp_path / "m.npz")
+
+
+@pytest.mark.xfail(strict=True, raises=NotImplementedError,
+                   reason="daemon/model load_model lets zipfile's NotImplementedError out (unsupported zip "
+                          "version/flags; found by fuzz/run.py model_file); ModelRegistry refuses the file")
+def test_model_file_with_unsupported_zip_version_is_an_artifact_error(tmp_path):
+    from fuzz.targets import _npz, good_model_arrays
+
+    raw = bytearray(_npz(good_model_arrays()))
+    i = raw.index(b"PK\x01\x02")  # first central directory entry: "version needed" at +6
+    raw[i + 6 : i + 8] = (64).to_bytes(2, "little")  # zip 6.4 > what zipfile supports
+    (tmp_path / "z.npz").write_bytes(bytes(raw))
+    with pytest.raises(ArtifactError):
+        load_model(tmp_path / "z.npz")
