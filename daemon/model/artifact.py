@@ -123,7 +123,8 @@ def load_model(path: str | Path) -> Model:
             contents = {k: npz[k] for k in npz.files}
     except OSError as exc:
         raise ArtifactError(f"{p}: cannot read model file: {exc}") from None
-    except (ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (ValueError, zipfile.BadZipFile, EOFError, NotImplementedError, KeyError) as exc:
+        # NotImplementedError: zip features (version, compression, encryption) zipfile lacks.
         raise ArtifactError(f"{p}: not a readable model file (truncated or not .npz): {exc}") from None
     return _from_contents(contents, str(p))
 
