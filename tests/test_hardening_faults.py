@@ -318,9 +318,7 @@ def test_disk_full_while_recording(tmp_path):
         assert 0 < len(recording.data) < 400 * 32
         assert np.array_equal(recording.data[:32], DATA[:32].astype(np.float64))
         assert proc.returncode != 0 and "No space left on device" in err
-        if "Traceback" in err:
-            pytest.xfail("daemon/offline/recorder.py (another engineer's) does not catch OSError: on "
-                         "ENOSPC its writer thread dies with a traceback instead of a clear error")
+        assert "Traceback" not in err and "error:" in err  # a clear one-line reason
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()

@@ -109,9 +109,6 @@ def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
         load_model(tmp_path / "m.npz")
 
 
-@pytest.mark.xfail(strict=True, raises=NotImplementedError,
-                   reason="daemon/model load_model lets zipfile's NotImplementedError out (unsupported zip "
-                          "version/flags; found by fuzz/run.py model_file); ModelRegistry refuses the file")
 def test_model_file_with_unsupported_zip_version_is_an_artifact_error(tmp_path):
     from fuzz.targets import _npz, good_model_arrays
 
