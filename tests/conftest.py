@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from daemon.bus import open_session
+from daemon.config import BusConfig
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -25,4 +29,15 @@ def shared_data() -> Path:
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def endpoint() -> Iterator[str]:
+    """An in-process Zenoh router on a free loopback port (multicast off); its endpoint."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
+    try:
+        yield ep
+    finally:
+        router.close()

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info
 from daemon.bus import open_session
@@ -21,22 +18,6 @@ from daemon.offline.recorder import load_recording, to_mne
 
 FS = 160.0
 CHANNELS = ["C3", "Cz", "C4", "Pz"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
-    try:
-        yield ep
-    finally:
-        router.close()
 
 
 def rows(path: Path) -> int:

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 import uuid
-from collections.abc import Iterator
 
 import numpy as np
 import pylsl
@@ -21,22 +19,6 @@ from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
 
 FS = 250.0
 EEG = ["C3", "Cz", "C4", "Pz"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
-    try:
-        yield ep
-    finally:
-        router.close()
 
 
 def eeg_outlet(uid: str, units: str = "microvolts") -> pylsl.StreamOutlet:

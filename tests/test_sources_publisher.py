@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -21,22 +20,6 @@ from adapters.sources.publisher import (
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
-    try:
-        yield ep
-    finally:
-        router.close()
 
 
 @pytest.fixture

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -24,22 +22,6 @@ from daemon.wire import Marker, decode_chunk, decode_json
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE_DATA = (DATA / "MNE-eegbci-data/files/eegmmidb/1.0.0/S001/S001R03.edf").is_file()
 needs_data = pytest.mark.skipif(not HAVE_DATA, reason="../shared/data (EEGMMIDB) absent")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
-    try:
-        yield ep
-    finally:
-        router.close()
 
 
 def client(endpoint: str) -> zenoh.Session:
