@@ -44,7 +44,7 @@ engine:  # signal path and classifier
     kind: "svm"
     # SVM / logistic-regression regularisation C (float; > 0, <= 1000000.0)
     C: 1.0
-    # RBF gamma; 'scale' = 1 / (n_features * var(X)) (Union[float, Literal['scale']])
+    # RBF gamma; 'scale' = 1 / (n_features * var(X)) (float | one of scale)
     gamma: "scale"
     # folds of the sigmoid (Platt) calibration (int; >= 2, <= 20)
     calibration_folds: 3
@@ -131,41 +131,41 @@ robot:  # robot adapter
   tracking_error_hard_rad: 0.15
   # MJCF scene to load instead of the built-in iiwa 7 scene (names: see docs/robot.md) (str | None)
   mjcf_path: null
-  # object on the person's left, table x, y in m (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # object on the person's left, table x, y in m (tuple[float, float])
   object_left_xy: [0.55, -0.3]
-  # object on the person's right, table x, y in m (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # object on the person's right, table x, y in m (tuple[float, float])
   object_right_xy: [0.55, 0.3]
   # edge of the cube objects in m (float; >= 0.02, <= 0.07)
   object_size_m: 0.05
   # mass of each object in kg (float; > 0, <= 1.0)
   object_mass_kg: 0.1
-  # hand-over point (object centre) in front of the person, m (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # hand-over point (object centre) in front of the person, m (tuple[float, float, float])
   handover_pos: [0.72, 0.0, 0.88]
-  # where the person sits (across the table), m (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-3.0), Le(le=3.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # where the person sits (across the table), m (tuple[float, float])
   person_xy: [1.25, 0.0]
   # put a delivered object back on its spot when the robot is home (repeat trials) (bool)
   respawn_objects: true
-  # symmetric joint position limits +-deg (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # symmetric joint position limits +-deg (tuple[float, float, float, float, float, float, float])
   joint_limits_deg: [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0]
   # the controller keeps this far from the position limits (float; >= 0, <= 30)
   joint_limit_margin_deg: 3.0
-  # joint speed limits in deg/s (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # joint speed limits in deg/s (tuple[float, float, float, float, float, float, float])
   max_velocity_deg_s: [98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0]
-  # joint acceleration limits in deg/s^2 (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # joint acceleration limits in deg/s^2 (tuple[float, float, float, float, float, float, float])
   max_acceleration_deg_s2: [600.0, 600.0, 700.0, 800.0, 900.0, 1000.0, 1000.0]
-  # joint jerk limits in deg/s^3 (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # joint jerk limits in deg/s^3 (tuple[float, float, float, float, float, float, float])
   max_jerk_deg_s3: [12000.0, 12000.0, 12000.0, 14000.0, 15000.0, 18000.0, 18000.0]
   # ruckig plans with this fraction of the acceleration and jerk limits (float; > 0.1, <= 1.0)
   planning_fraction: 0.95
   # fraction of the jerk limits while lifting and placing the object (float; > 0.01, <= 1.0)
   contact_jerk_fraction: 0.3
-  # home joint configuration (deg), also the null-space posture (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Ge(ge=-360.0), Le(le=360.0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # home joint configuration (deg), also the null-space posture (tuple[float, float, float, float, float, float, float])
   home_q_deg: [0.0, 25.0, 0.0, -95.0, 0.0, 60.0, 0.0]
   # control rate (ruckig cycle) in Hz (one of 500 / 1000)
   control_hz: 500
   # MuJoCo steps per control tick (physics at control_hz * this) (int; >= 1, <= 20)
   physics_substeps: 2
-  # A = -diag(gain) of xdot = A (x - x*), 1/s; (x, y, z, rx, ry, rz) (tuple[Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])], Annotated[float, FieldInfo(annotation=NoneType, required=True, metadata=[Gt(gt=0), _PydanticGeneralMetadata(allow_inf_nan=False)])]])
+  # A = -diag(gain) of xdot = A (x - x*), 1/s; (x, y, z, rx, ry, rz) (tuple[float, float, float, float, float, float])
   attractor_gain: [3.0, 3.0, 3.0, 4.0, 4.0, 4.0]
   # full 6x6 A (negative definite) instead of -diag(attractor_gain) (list[list[float]] | None)
   attractor_matrix: null

@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Iterator
-from typing import Literal, get_args, get_origin
+from types import UnionType
+from typing import Annotated, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel
 
@@ -28,10 +29,20 @@ def _bounds(field) -> str:
 
 
 def _type_name(annotation) -> str:
-    if get_origin(annotation) is Literal:
-        return "one of " + " / ".join(map(str, get_args(annotation)))
-    name = getattr(annotation, "__name__", None)
-    return name if name and get_origin(annotation) is None else str(annotation).replace("typing.", "")
+    """A short, library-version-independent name of a field type (no pydantic metadata reprs)."""
+    origin, args = get_origin(annotation), get_args(annotation)
+    if origin is Literal:
+        return "one of " + " / ".join(map(str, args))
+    if origin is Annotated:
+        return _type_name(args[0])
+    if origin in (Union, UnionType):
+        return " | ".join(_type_name(a) for a in args)
+    if origin is not None:
+        inner = ", ".join("..." if a is Ellipsis else _type_name(a) for a in args)
+        return f"{getattr(origin, '__name__', str(origin))}[{inner}]"
+    if annotation is type(None):
+        return "None"
+    return getattr(annotation, "__name__", str(annotation).replace("typing.", ""))
 
 
 def _walk(model: BaseModel, prefix: str = "") -> Iterator[tuple[str, object, str, str, str, bool]]:
