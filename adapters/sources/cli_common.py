@@ -48,13 +48,7 @@ def positive_float(text: str) -> float:
 
 def bus_config(args: argparse.Namespace) -> BusConfig:
     """The config file's bus section with the command-line overrides applied."""
-    bus = load_config(args.config).bus
-    tree = bus.model_dump()
-    if args.connect:
-        tree["connect"] = [*bus.connect, *args.connect]
-    if args.mode:
-        tree["mode"] = args.mode
-    return BusConfig.model_validate(tree)
+    return load_config(args.config).bus.with_overrides(args.connect, args.mode)
 
 
 @contextlib.contextmanager

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 from pydantic import Field
@@ -29,3 +30,12 @@ class BusConfig(Section):
     zenoh_config_file: str | None = Field(
         None, description="path to a full Zenoh JSON5 config (ACL, TLS); the keys above override it"
     )
+
+    def with_overrides(self, connect: Sequence[str] = (), mode: str | None = None) -> BusConfig:
+        """This section with command-line overrides: extra ``connect`` endpoints, another ``mode``."""
+        tree = self.model_dump()
+        if connect:
+            tree["connect"] = [*self.connect, *connect]
+        if mode:
+            tree["mode"] = mode
+        return BusConfig.model_validate(tree)

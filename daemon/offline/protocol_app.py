@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from daemon.bus import open_session
-from daemon.config import BusConfig, load_config
+from daemon.config import load_config
 from daemon.offline.protocol import PRESETS, Cue, schedule
 from daemon.wire import Marker
 from daemon.wire.keys import markers_key
@@ -66,13 +66,7 @@ def run(args: argparse.Namespace) -> int:
     rest = args.rest if args.rest is not None else rest
     action = args.action if args.action is not None else action
     cues = schedule(args.trials, rest, action, args.seed, args.jitter)
-    bus = load_config(args.config).bus
-    tree = bus.model_dump()
-    if args.connect:
-        tree["connect"] = [*bus.connect, *args.connect]
-    if args.mode:
-        tree["mode"] = args.mode
-    bus = BusConfig.model_validate(tree)
+    bus = load_config(args.config).bus.with_overrides(args.connect, args.mode)
     sound = args.sound == "on" or (args.sound == "auto" and sound_available())
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

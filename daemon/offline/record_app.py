@@ -9,7 +9,7 @@ import threading
 import time
 
 from daemon.bus import open_session
-from daemon.config import BusConfig, load_config
+from daemon.config import load_config
 from daemon.offline.recorder import Recorder
 
 
@@ -24,13 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    bus = load_config(args.config).bus
-    tree = bus.model_dump()
-    if args.connect:
-        tree["connect"] = [*bus.connect, *args.connect]
-    if args.mode:
-        tree["mode"] = args.mode
-    bus = BusConfig.model_validate(tree)
+    bus = load_config(args.config).bus.with_overrides(args.connect, args.mode)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
