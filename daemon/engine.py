@@ -66,11 +66,11 @@ def batch_covariances(
             continue
         for s in range(a, b, chunk):
             y = chain.process(data[s : min(b, s + chunk)])
-            c, complete = cov.update(y)
             pos = t + np.arange(len(y))
-            keep = complete & (pos % stride == 0)
-            out.append(c[keep])
-            idx.append(pos[keep])
+            on_stride = pos % stride == 0
+            c, complete = cov.update(y, None if stride == 1 else on_stride)
+            out.append(c[complete])
+            idx.append(pos[on_stride][complete])
             t += len(y)
     covs = np.concatenate(out) if out else np.zeros((0, n, n))
     return regularized(covs, engine), (np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64))

@@ -37,6 +37,30 @@ def test_incremental_covariance_equals_direct_any_chunking():
     np.testing.assert_allclose(covs[-1], Covariances("scm").transform(x[-100:].T[None])[0], atol=1e-12)
 
 
+def test_selected_rows_equal_every_row_any_chunking():
+    """``update(x, keep)`` (training's strided windows) gives the rows ``update(x)`` gives."""
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((3000, 5)) * np.arange(1, 6) + 3.0
+    every, sparse = SlidingCovariance(5, 100, refresh_every=257), SlidingCovariance(5, 100, refresh_every=257)
+    keep = rng.random(len(x)) < 0.1
+    keep[[0, 99, 256, 257, len(x) - 1]] = True  # first row, first complete, around a refresh, last
+    got, want, flags = [], [], []
+    i = 0
+    while i < len(x):
+        n = int(rng.integers(1, 400))  # chunks longer than the window and the refresh period too
+        c, ok = every.update(x[i : i + n])
+        k = keep[i : i + n]
+        want.append(c[k])
+        flags.append(ok[k])
+        c_sel, ok_sel = sparse.update(x[i : i + n], k)
+        got.append(c_sel)
+        np.testing.assert_array_equal(ok_sel, ok[k])
+        i += n
+    np.testing.assert_allclose(np.concatenate(got), np.concatenate(want), rtol=0, atol=1e-10)
+    assert np.concatenate(flags).sum() > 250
+    np.testing.assert_allclose(sparse.window_samples(), every.window_samples(), rtol=0, atol=0)
+
+
 def test_incremental_covariance_drift_after_one_hour():
     """One hour at 160 Hz (576,000 samples) of data with a DC offset: drift stays below 1e-9."""
     rng = np.random.default_rng(5)

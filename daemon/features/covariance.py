@@ -3,7 +3,9 @@
 The covariance of the last ``W`` samples is ``(S2 - s1 s1^T / W) / W`` (centred, divided by W:
 pyriemann's ``scm``), with ``s1`` the sum and ``S2`` the sum of outer products over the window.
 Per chunk of B samples the sums after each sample are a cumulative sum of rank-two updates
-(B x n x n, vectorised), so the cost per sample is O(n^2). Drift control: every
+(B x n x n, vectorised), so the cost per sample is O(n^2). When only some rows are wanted
+(training keeps every ``stride``-th window), ``update(x, keep)`` adds each segment between
+kept rows as one matrix product instead and never forms the other rows. Drift control: every
 ``refresh_every`` samples the sums are recomputed exactly from the ring buffer.
 Accumulators are float64 (float32 loses positive-definiteness at 64 channels).
 """
@@ -42,7 +44,9 @@ class SlidingCovariance:
     """Covariance of the last ``window`` samples after every new sample.
 
     ``update(x)`` returns (B, n, n) covariances, one per input row, and a boolean mask of which
-    are complete (the window has been filled since start/reset).
+    are complete (the window has been filled since start/reset). ``update(x, keep)`` returns
+    only the rows where the boolean mask ``keep`` (B,) is set: the same sums, the same refresh
+    points, so the same covariances to rounding.
     """
 
     def __init__(self, n_channels: int, window: int, refresh_every: int = 4096) -> None:
@@ -73,34 +77,58 @@ class SlidingCovariance:
         self._s2 = x.T @ x
         self._since_refresh = 0
 
-    def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def update(self, x: np.ndarray, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=np.float64)
         b = x.shape[0]
-        covs = np.empty((b, self.n, self.n))
-        complete = np.empty(b, dtype=bool)
+        rows = np.arange(b) if keep is None else np.flatnonzero(keep)
+        covs = np.empty((len(rows), self.n, self.n))
+        complete = np.empty(len(rows), dtype=bool)
         start = 0
         while start < b:
             # Split so that a refresh happens exactly every refresh_every samples.
             stop = min(b, start + self.refresh_every - self._since_refresh, start + self.window)
-            self._update_block(x[start:stop], covs[start:stop], complete[start:stop])
+            lo, hi = np.searchsorted(rows, [start, stop])
+            if keep is None:
+                self._update_block(x[start:stop], covs[lo:hi], complete[lo:hi])
+            else:
+                self._update_block_at(x[start:stop], rows[lo:hi] - start, covs[lo:hi], complete[lo:hi])
             if self._since_refresh >= self.refresh_every:
                 self._refresh()
             start = stop
         return covs, complete
 
-    def _update_block(self, x: np.ndarray, out: np.ndarray, complete: np.ndarray) -> None:
+    def _push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Write a block (<= window rows) into the ring; returns (removed rows, fill after each row)."""
         b = x.shape[0]  # b <= window, so each ring slot is written at most once
         slots = (self._pos + np.arange(b)) % self.window
         old = self._ring[slots].copy()  # zeros while filling, so removal is a no-op then
         self._ring[slots] = x
         self._pos = (self._pos + b) % self.window
+        filled = self._filled + np.arange(1, b + 1)
+        self._filled = min(self.window, self._filled + b)
+        self._since_refresh += b
+        return old, filled
+
+    def _update_block(self, x: np.ndarray, out: np.ndarray, complete: np.ndarray) -> None:
+        old, filled = self._push(x)
         s1 = self._s1 + np.cumsum(x - old, axis=0)
         d2 = np.einsum("bi,bj->bij", x, x) - np.einsum("bi,bj->bij", old, old)
         s2 = self._s2 + np.cumsum(d2, axis=0)
         self._s1, self._s2 = s1[-1].copy(), s2[-1].copy()
-        filled = self._filled + np.arange(1, b + 1)
-        self._filled = min(self.window, self._filled + b)
-        self._since_refresh += b
         complete[:] = filled >= self.window
         counts = np.minimum(filled, self.window)[:, None, None]
         out[:] = (s2 - s1[:, :, None] * s1[:, None, :] / counts) / counts
+
+    def _update_block_at(self, x: np.ndarray, rows: np.ndarray, out: np.ndarray, complete: np.ndarray) -> None:
+        old, filled = self._push(x)
+        s1 = self._s1 + np.cumsum(x - old, axis=0)
+        s2, prev = self._s2.copy(), 0
+        for j, r in enumerate(np.append(rows, len(x) - 1)):
+            seg_x, seg_old = x[prev : r + 1], old[prev : r + 1]
+            s2 += seg_x.T @ seg_x - seg_old.T @ seg_old
+            prev = r + 1
+            if j < len(rows):
+                count = min(filled[r], self.window)
+                out[j] = covariance_from_sums(s1[r], s2, count)
+                complete[j] = filled[r] >= self.window
+        self._s1, self._s2 = s1[-1].copy(), s2
