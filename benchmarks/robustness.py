@@ -1,6 +1,7 @@
 """Issue 8: decision accuracy and abstention with and without the potato and re-centring.
 
     python benchmarks/robustness.py [--data ../shared/data] [--subjects 1,2,3,4] [--jobs 2]
+                                    [--pipeline search|fixed]
 
 Prints JSON. Per subject, through the live engine (``StreamEngine.process`` in 32-sample
 chunks, the daemon's path), for each protocol and each of four settings (``off``, ``potato``,
@@ -15,10 +16,13 @@ chunks, the daemon's path), for each protocol and each of four settings (``off``
 Decision accuracy (docs/adaptation.md): per left/right trial, the majority of the engine's
 non-``none`` decisions emitted while the trial's cue is on (onset to end) vs the trial's label;
 a trial without any decision (or a tie) is an abstention, counted in ``abstain`` and left out
-of the accuracy. Training: ``fit_model`` on cue labels (cue onset to end) with the issue-5
-calibration blocks (``daemon.training.calibration_blocks``: Platt folds of whole blocks of
-trials), default engine configuration with ``train_stride`` 16 (the model the issue-5 search
-would pick is not used: a fixed pipeline for every subject).
+of the accuracy. Training (per subject, on the training runs only):
+
+- ``search`` (default): the model ``intentd train`` ships, ``daemon.training.train_subject``
+  (issue-5 grid search over channel set x window x band x label shift x C x gamma with
+  trial-block CV, then the final fit); the test run is cut to the model's channels;
+- ``fixed``: one pipeline for every subject, ``fit_model`` on cue labels (cue onset to end)
+  with the issue-5 calibration blocks, default engine configuration, ``train_stride`` 16.
 
 ``mean``: over subjects (``shift`` over both directions too), each
 ``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}``.
@@ -93,33 +97,40 @@ def evaluate(model, rec, data: np.ndarray) -> dict:
     return out
 
 
-def subject_report(args: tuple[int, str]) -> dict:
-    subject, data_path = args
+def subject_report(args: tuple[int, str, str]) -> dict:
+    subject, data_path, pipeline = args
     from threadpoolctl import threadpool_limits
 
     from daemon.adaptation.inject import inject
     from daemon.config import parse_config
     from daemon.offline.datasets import load_eegmmidb
-    from daemon.training import calibration_blocks, fit_model, labelled_from_cues
+    from daemon.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
 
     t0 = time.perf_counter()
     engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine
     with threadpool_limits(1):
         runs = {r: load_eegmmidb(subject, [r], data_path)[0] for r in (3, 4, 7, 8, 11, 12)}
         def fit(rs):
+            if pipeline == "search":
+                return train_subject([runs[r] for r in rs], engine).result.model
             return fit_model([calibration_blocks(labelled_from_cues(runs[r])) for r in rs], engine).model
+
+        def cut(model, rec, data):  # the test data on the model's channels, in its order
+            return data[:, [list(rec.channels).index(c) for c in model.channels]]
 
         executed, imagined = fit((3, 7)), fit((4, 8))
         test = runs[11]
         noisy, events = inject(test.data, test.sfreq, test.channels, seed=subject, kinds=("blink", "emg", "pop"))
         report = {
-            "within": evaluate(executed, test, test.data),
+            "within": evaluate(executed, test, cut(executed, test, test.data)),
             "shift": {
-                "exec_to_imag": evaluate(executed, runs[12], runs[12].data),
-                "imag_to_exec": evaluate(imagined, test, test.data),
+                "exec_to_imag": evaluate(executed, runs[12], cut(executed, runs[12], runs[12].data)),
+                "imag_to_exec": evaluate(imagined, test, cut(imagined, test, test.data)),
             },
-            "artifacts": evaluate(executed, test, noisy),
+            "artifacts": evaluate(executed, test, cut(executed, test, noisy)),
         }
+        report["models"] = {name: {"channels": m.n_channels, "search": m.provenance.get("search", {}).get("best")}
+                            for name, m in (("executed", executed), ("imagined", imagined))}
     report["injected"] = {k: sum(e.kind == k for e in events) for k in ("blink", "emg", "pop")}
     report["seconds"] = round(time.perf_counter() - t0, 1)
     return report
@@ -156,12 +167,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--subjects", default="1,2,3,4")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--pipeline", choices=("search", "fixed"), default="search",
+                    help="search: the model intentd train ships (default); fixed: one pipeline for all")
     a = ap.parse_args(argv)
     subjects = [int(s) for s in a.subjects.split(",")]
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
-        reports = list(pool.map(subject_report, [(s, a.data) for s in subjects]))
+        reports = list(pool.map(subject_report, [(s, a.data, a.pipeline) for s in subjects]))
     per_subject = {str(s): r for s, r in zip(subjects, reports, strict=True)}
-    print(json.dumps({"mean": summarise(per_subject), "subjects": per_subject}, indent=1))
+    print(json.dumps({"pipeline": a.pipeline, "mean": summarise(per_subject), "subjects": per_subject}, indent=1))
     return 0
 
 

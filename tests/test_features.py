@@ -132,24 +132,26 @@ def test_degenerate_windows_are_flagged_not_raised():
 
 @pytest.mark.realdata
 def test_streaming_features_equal_batch_features_on_real_recording(shared_data):
-    """EEGMMIDB S001R03, 64 channels: live-path tangent vectors of every sample vs an exact
-    reference (direct window covariance + pyriemann TangentSpace) to 1e-8 relative."""
+    """EEGMMIDB S001R03, 64 channels, every sample streamed in chunks of 16: the live path's
+    tangent vectors vs an exact reference (direct window covariance + pyriemann TangentSpace)
+    to 1e-8 relative, at every 25th window (the projection has no state across windows)."""
     rec = recording(shared_data, 1, 3)
     engine = parse_config({}, {}).engine
     f = engine.features
     with threadpool_limits(1):
         covs, idx = batch_covariances(rec.data, rec.sfreq, engine, stride=1, chunk=16)
         assert covs.shape[1:] == (64, 64) and len(idx) == rec.n_samples - f.window + 1
-        ref = mean_riemann(covs[::40])
-        ours, valid = features(covs, "tangent", TangentSpace(ref))
-        assert valid.all()
-        # Exact reference for every 25th window: signal from the same causal chain in one go.
-        y = make_chain(engine, 64, rec.sfreq).process(rec.data)
+        assert not degenerate(covs).any()
+        ref = mean_riemann(covs[::160])
         picks = np.arange(0, len(idx), 25)
+        ours, valid = features(covs[picks], "tangent", TangentSpace(ref))
+        assert valid.all()
+        # Exact reference: signal from the same causal chain in one go, direct covariances.
+        y = make_chain(engine, 64, rec.sfreq).process(rec.data)
         windows = np.stack([y[idx[k] - f.window + 1 : idx[k] + 1].T for k in picks])
         exact = regularize(Covariances("scm").transform(windows), f.regularization, f.eps, f.shrinkage)
-        pts = PyriemannTangentSpace(metric="riemann").fit(covs[::40])
+        pts = PyriemannTangentSpace(metric="riemann").fit(covs[::160])
         np.testing.assert_allclose(pts.reference_, ref, rtol=1e-12)
         expected = pts.transform(exact)
-    err = np.linalg.norm(ours[picks] - expected, axis=1) / np.linalg.norm(expected, axis=1)
+    err = np.linalg.norm(ours - expected, axis=1) / np.linalg.norm(expected, axis=1)
     assert err.max() < 1e-8
