@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -18,13 +17,8 @@ import numpy as np
 import zenoh
 from brainflow.board_shim import BoardIds, BoardShim, BrainFlowError, BrainFlowInputParams
 
-from adapters.sources.publisher import (
-    BridgeStats,
-    Rechunker,
-    SourceError,
-    StreamPublisher,
-    make_stream_info,
-)
+from adapters.sources.bridge import Poll, run_bridge
+from adapters.sources.publisher import BridgeStats, SourceError, StreamPublisher, make_stream_info
 from daemon.wire import StreamInfo
 
 log = logging.getLogger(__name__)
@@ -154,7 +148,6 @@ def run_brainflow_bridge(
     """
     layout = board_layout(board_id)
     mapping = dict(marker_map) if marker_map is not None else {"1": "left", "2": "right", "3": "rest"}
-    stop = stop or threading.Event()
     board = BoardShim(board_id, params or BrainFlowInputParams())
     try:
         board.prepare_session()
@@ -163,47 +156,46 @@ def run_brainflow_bridge(
         if board.is_prepared():
             board.release_session()
         raise SourceError(f"BrainFlow board {layout.name}: {exc}") from None
-    stats = BridgeStats()
-    rechunker = Rechunker(len(layout.eeg_rows), chunk)
     waiting: list[tuple[str, float, int]] = []  # markers whose sample is not yet published
-    end = None if duration is None else time.monotonic() + duration
-    publisher = StreamPublisher(session, prefix, brainflow_stream_info(layout, stream, subject))
-    try:
+
+    def started(publisher: StreamPublisher) -> None:
         if on_board:
             on_board(board)
         if on_publisher:
             on_publisher(publisher)
-        if ready:
-            ready.set()
-        while not stop.is_set() and (end is None or time.monotonic() < end):
-            data = board.get_board_data()  # takes everything buffered so far
-            if data.shape[1]:
-                first = stats.samples  # stream index of data[:, 0]
-                samples = data[layout.eeg_rows].T
-                for block, t0 in rechunker.push(samples, data[layout.timestamp_row]):
-                    publisher.publish(block, t0)
-                    stats.chunks += 1
-                stats.samples += data.shape[1]
-                if layout.marker_row is not None:
-                    for k in np.flatnonzero(data[layout.marker_row]):
-                        label = marker_label(float(data[layout.marker_row, k]), mapping)
-                        waiting.append((label, float(data[layout.timestamp_row, k]), first + int(k)))
-            # A marker goes out once its sample is in a published chunk, so a receiver has it.
-            while waiting and waiting[0][2] < publisher.seq:
-                publisher.marker(*waiting.pop(0))
-                stats.markers += 1
-            stop.wait(poll_s)
-        if rechunker.pending:
-            block, times = rechunker.flush()
-            publisher.publish(block, times[0])
-            stats.chunks += 1
+
+    def read(first: int) -> Poll | None:
+        data = board.get_board_data()  # takes everything buffered so far
+        if not data.shape[1]:
+            return None
+        if layout.marker_row is not None:
+            for k in np.flatnonzero(data[layout.marker_row]):
+                label = marker_label(float(data[layout.marker_row, k]), mapping)
+                waiting.append((label, float(data[layout.timestamp_row, k]), first + int(k)))
+        return data[layout.eeg_rows].T, data[layout.timestamp_row]
+
+    def release_markers(publisher: StreamPublisher) -> int:
+        # A marker goes out once its sample is in a published chunk, so a receiver has it.
+        sent = 0
+        while waiting and waiting[0][2] < publisher.seq:
+            publisher.marker(*waiting.pop(0))
+            sent += 1
+        return sent
+
+    def flush_markers(publisher: StreamPublisher) -> int:
         for marker in waiting:
             publisher.marker(*marker)
-            stats.markers += 1
+        return len(waiting)
+
+    try:
+        # get_board_data empties the ring buffer: polling again at once would return ~nothing.
+        return run_bridge(
+            session, prefix, brainflow_stream_info(layout, stream, subject), read,
+            chunk=chunk, poll_s=poll_s, sleep_after_data=True, duration=duration, stop=stop,
+            ready=ready, on_start=started, after_read=release_markers, at_end=flush_markers,
+        )
     finally:
-        publisher.close()
         try:
             board.stop_stream()
         finally:
             board.release_session()
-    return stats

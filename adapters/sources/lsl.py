@@ -22,13 +22,8 @@ import zenoh
 from pylsl.util import LostError as LslLostError
 from pylsl.util import TimeoutError as LslTimeoutError
 
-from adapters.sources.publisher import (
-    BridgeStats,
-    Rechunker,
-    SourceError,
-    StreamPublisher,
-    make_stream_info,
-)
+from adapters.sources.bridge import Poll, run_bridge
+from adapters.sources.publisher import BridgeStats, SourceError, StreamPublisher, make_stream_info
 from daemon.wire import StreamInfo
 
 log = logging.getLogger(__name__)
@@ -185,7 +180,6 @@ def run_lsl_bridge(
     SourceError
         The LSL stream cannot be opened or is not EEG.
     """
-    stop = stop or threading.Event()
     try:
         inlet = pylsl.StreamInlet(eeg, max_buflen=60, processing_flags=_EEG_FLAGS)
         full = inlet.info(timeout=open_timeout)
@@ -202,47 +196,42 @@ def run_lsl_bridge(
     # One offset maps the (clock-synchronised) LSL clock to Unix time for chunks and markers.
     offset = time.time() - pylsl.local_clock()
     mapping = dict(marker_map or {})
-    stats = BridgeStats()
-    rechunker = Rechunker(len(channels.names), chunk)
     last: tuple[int, float] | None = None  # (index, LSL time) of the newest EEG sample
-    end = None if duration is None else time.monotonic() + duration
-    publisher = StreamPublisher(session, prefix, lsl_stream_info(channels, stream, full, subject))
+
+    def read(first: int) -> Poll | None:
+        nonlocal last
+        data, ts = inlet.pull_chunk(timeout=0.0, max_samples=4096, as_numpy=True)
+        if not len(ts):
+            return None
+        last = (first + len(ts) - 1, float(ts[-1]))
+        samples = np.asarray(data, dtype=np.float64)[:, channels.columns] * channels.to_uv
+        return samples, np.asarray(ts) + offset
+
+    def pull_markers(publisher: StreamPublisher) -> int:
+        if marker_inlet is None:
+            return 0
+        sent = 0
+        labels, mts = marker_inlet.pull_chunk(timeout=0.0)
+        for value, t in zip(labels, mts, strict=True):
+            label = mapping.get(str(value[0]), str(value[0]))
+            seq = None
+            if last is not None:  # sample index at the marker's time, on the EEG's grid
+                seq = max(0, last[0] + round((t - last[1]) * channels.sfreq))
+            try:
+                publisher.marker(label, t + offset, seq)
+                sent += 1
+            except SourceError as exc:
+                log.warning("LSL marker %r dropped: %s", value[0], exc)
+        return sent
+
     try:
-        if on_publisher:
-            on_publisher(publisher)
-        if ready:
-            ready.set()
-        while not stop.is_set() and (end is None or time.monotonic() < end):
-            data, ts = inlet.pull_chunk(timeout=0.0, max_samples=4096, as_numpy=True)
-            got = len(ts)
-            if got:
-                samples = np.asarray(data, dtype=np.float64)[:, channels.columns] * channels.to_uv
-                for block, t0 in rechunker.push(samples, np.asarray(ts) + offset):
-                    publisher.publish(block, t0)
-                    stats.chunks += 1
-                stats.samples += got
-                last = (stats.samples - 1, float(ts[-1]))
-            if marker_inlet is not None:
-                labels, mts = marker_inlet.pull_chunk(timeout=0.0)
-                for value, t in zip(labels, mts, strict=True):
-                    label = mapping.get(str(value[0]), str(value[0]))
-                    seq = None
-                    if last is not None:  # sample index at the marker's time, on the EEG's grid
-                        seq = max(0, last[0] + round((t - last[1]) * channels.sfreq))
-                    try:
-                        publisher.marker(label, t + offset, seq)
-                        stats.markers += 1
-                    except SourceError as exc:
-                        log.warning("LSL marker %r dropped: %s", value[0], exc)
-            if not got:
-                stop.wait(poll_s)
-        if rechunker.pending:
-            block, times = rechunker.flush()
-            publisher.publish(block, times[0])
-            stats.chunks += 1
+        # LSL pulls are capped at 4096 samples, so after data poll again at once.
+        return run_bridge(
+            session, prefix, lsl_stream_info(channels, stream, full, subject), read,
+            chunk=chunk, poll_s=poll_s, sleep_after_data=False, duration=duration, stop=stop,
+            ready=ready, on_start=on_publisher, after_read=pull_markers,
+        )
     finally:
-        publisher.close()
         inlet.close_stream()
         if marker_inlet is not None:
             marker_inlet.close_stream()
-    return stats

@@ -8,26 +8,50 @@ and never shifts the following ones: timing errors do not accumulate.
 from __future__ import annotations
 
 import threading
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from adapters.sources.pacing import Pacer
+import numpy as np
+
+from adapters.sources.pacing import PacedStats, paced_publish
 from adapters.sources.publisher import SourceError, StreamPublisher, make_stream_info
-from daemon.offline.datasets import Recording
+from daemon.offline.datasets import Event, Recording
 from daemon.wire import StreamInfo
-from daemon.wire.eeg import MAX_SAMPLES
 
 
 @dataclass
-class ReplayStats:
-    """What a replay did: counts and how late the chunks went out versus their deadlines."""
+class ReplayStats(PacedStats):
+    """What a replay did: counts, lateness versus the deadlines, and passes through the file."""
 
-    chunks: int = 0
-    samples: int = 0
-    markers: int = 0
     passes: int = 0
-    max_late_s: float = 0.0
-    late_s: list[float] = field(default_factory=list)  # per chunk: publication time - deadline
+
+
+class _Passes:
+    """Walks through a recording pass after pass; a chunk never spans the end of a pass."""
+
+    def __init__(self, recording: Recording, loop: bool, stats: ReplayStats) -> None:
+        self.recording, self.loop, self.stats = recording, loop, stats
+        self.pos = 0  # index in the recording of the next sample
+        self.events: list[Event] = []  # this pass's events not yet published
+
+    def size(self, n_max: int) -> int:
+        if self.pos == self.recording.n_samples:
+            if not self.loop:
+                return 0
+            self.pos = 0
+        if self.pos == 0:
+            self.stats.passes += 1
+            self.events = list(self.recording.events)
+        return min(n_max, self.recording.n_samples - self.pos)
+
+    def read(self, n: int) -> tuple[np.ndarray, list[Event]]:
+        a, b = self.pos, self.pos + n
+        self.pos = b
+        out = []
+        while self.events and self.events[0].onset < b:
+            ev = self.events.pop(0)
+            if ev.onset >= a:
+                out.append(Event(ev.onset - a, ev.duration, ev.label))
+        return self.recording.data[a:b], out
 
 
 def recording_stream_info(recording: Recording, stream: str, dtype: str = "float32") -> StreamInfo:
@@ -80,46 +104,15 @@ def replay(
     info = publisher.info
     if list(info.channels) != recording.channels or info.sfreq != recording.sfreq:
         raise SourceError("publisher description does not match the recording's channels/rate")
-    if not 1 <= chunk <= MAX_SAMPLES:
-        raise SourceError(f"chunk must be 1..{MAX_SAMPLES}, got {chunk}")
     if not 0 < speed < float("inf"):
         raise SourceError(f"speed must be a positive finite number, got {speed}")
-    stop = stop or threading.Event()
-    pacer = Pacer(recording.sfreq, speed, stop)
-    fs, n = recording.sfreq, recording.n_samples
-    limit = float("inf") if max_samples is None else max_samples
-    if limit < 1:
+    if max_samples is not None and max_samples < 1:
         raise SourceError("max_samples must be >= 1")
     stats = ReplayStats()
-    base_seq = publisher.seq
-    t_unix0 = time.time() if t_start is None else t_start
-    done = 0  # samples published so far in this replay
-    while not stop.is_set() and done < limit:
-        stats.passes += 1
-        events = list(recording.events)
-        for a in range(0, n, chunk):
-            b = min(a + chunk, n)
-            if max_samples is not None:
-                b = min(b, a + max_samples - done)
-            # Due when its last sample exists (a device cannot send it earlier).
-            if not pacer.wait_for(done + b - a):
-                return stats
-            seq = publisher.publish(recording.data[a:b], t_unix0 + done / fs)
-            late = pacer.lateness(done + b - a)
-            stats.max_late_s = max(stats.max_late_s, late)
-            if len(stats.late_s) < 100_000:  # bounded: a looping replay runs for days
-                stats.late_s.append(late)
-            stats.chunks += 1
-            stats.samples += b - a
-            done += b - a
-            while events and events[0].onset < b:
-                ev = events.pop(0)
-                if ev.onset >= a:
-                    onset = seq + ev.onset - a
-                    publisher.marker(ev.label, t_unix0 + (onset - base_seq) / fs, onset, ev.duration / fs)
-                    stats.markers += 1
-            if done >= limit or stop.is_set():
-                return stats
-        if not loop:
-            break
+    passes = _Passes(recording, loop, stats)
+    paced_publish(
+        publisher, recording.sfreq, passes.read, chunk=chunk, speed=speed, stop=stop,
+        max_samples=max_samples, t_start=t_start, size=passes.size,
+        keep_late=100_000, stats=stats,  # bounded: a looping replay runs for days
+    )
     return stats

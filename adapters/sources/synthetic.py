@@ -475,32 +475,17 @@ def stream_synthetic(
     A ``"rest"`` marker opens every rest period and a ``"left"``/``"right"`` marker every cue,
     each published right after the chunk holding its sample, with ``seq`` = that sample.
     """
-    import time
+    from adapters.sources.pacing import paced_publish
 
-    from adapters.sources.pacing import Pacer
-    from adapters.sources.publisher import SourceError
-
-    if not 1 <= chunk <= 65536:
-        raise SourceError(f"chunk must be 1..65536, got {chunk}")
-    try:
-        pacer = Pacer(gen.sfreq, speed, stop)
-    except ValueError as exc:
-        raise SourceError(str(exc)) from None
-    fs = gen.sfreq
-    t0 = time.time() if t_start is None else t_start
-    seq0 = publisher.seq
-    done = 0
-    while max_samples is None or done < max_samples:
-        n = chunk if max_samples is None else min(chunk, max_samples - done)
-        if not pacer.wait_for(done + n):
-            break
+    def read(n: int) -> tuple[np.ndarray, list[Event]]:
         a = gen.position
-        seq = publisher.publish(gen.read(n), t0 + done / fs)
-        for ev in gen.schedule.events(a, a + n):
-            s = seq + ev.onset
-            publisher.marker(ev.label, t0 + (s - seq0) / fs, s, ev.duration / fs)
-        done += n
-    return done
+        return gen.read(n), gen.schedule.events(a, a + n)
+
+    stats = paced_publish(
+        publisher, gen.sfreq, read, chunk=chunk, speed=speed, stop=stop,
+        max_samples=max_samples, t_start=t_start,
+    )
+    return stats.samples
 
 
 __all__ = [
