@@ -25,7 +25,9 @@ of the accuracy. Training (per subject, on the training runs only):
   with the issue-5 calibration blocks, default engine configuration, ``train_stride`` 16.
 
 ``mean``: over subjects (``shift`` over both directions too), each
-``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}``.
+``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}`` with
+``paired_on_vs_off``: trials only one of the two gets right, and the sign-test p-value.
+``--artifact-every S`` sets the injection rate (default one every 6 +- 1 s).
 """
 
 from __future__ import annotations
@@ -46,21 +48,17 @@ SETTINGS = ("off", "potato", "recentering", "both")
 CHUNK = 32
 
 
-def trial_decisions(decisions, events, n_out: int) -> tuple[int, int, int]:
-    """(correct, decided, trials) over the left/right trials of a run."""
+def trial_outcomes(decisions, events, n_out: int) -> list[int | None]:
+    """Per left/right trial of a run: 1 correct, 0 wrong, None abstained (no decision or a tie)."""
     labels = np.array([d.label for d in decisions])
-    correct = decided = trials = 0
+    out: list[int | None] = []
     for ev in events:
         if ev.label not in ("left", "right"):
             continue
-        trials += 1
         span = labels[ev.onset : min(n_out, ev.onset + ev.duration)]
         n_l, n_r = int(np.sum(span == "left")), int(np.sum(span == "right"))
-        if n_l == n_r:
-            continue
-        decided += 1
-        correct += int(("left" if n_l > n_r else "right") == ev.label)
-    return correct, decided, trials
+        out.append(None if n_l == n_r else int(("left" if n_l > n_r else "right") == ev.label))
+    return out
 
 
 def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
@@ -85,20 +83,22 @@ def evaluate(model, rec, data: np.ndarray) -> dict:
     out = {}
     for setting in SETTINGS:
         decisions, info = run_engine(model, data, rec.sfreq, setting)
-        c, d, t = trial_decisions(decisions, rec.events, len(decisions))
+        trials = trial_outcomes(decisions, rec.events, len(decisions))
+        t, d, c = len(trials), sum(o is not None for o in trials), sum(o == 1 for o in trials)
         out[setting] = {
             "accuracy": round(c / d, 4) if d else None,
             "abstain": round(1 - d / t, 4) if t else None,
             "trials": t,
             "decided": d,
             "correct": c,
+            "outcomes": trials,
             **info,
         }
     return out
 
 
-def subject_report(args: tuple[int, str, str]) -> dict:
-    subject, data_path, pipeline = args
+def subject_report(args: tuple[int, str, str, float]) -> dict:
+    subject, data_path, pipeline, every_s = args
     from threadpoolctl import threadpool_limits
 
     from daemon.adaptation.inject import inject
@@ -120,7 +120,8 @@ def subject_report(args: tuple[int, str, str]) -> dict:
 
         executed, imagined = fit((3, 7)), fit((4, 8))
         test = runs[11]
-        noisy, events = inject(test.data, test.sfreq, test.channels, seed=subject, kinds=("blink", "emg", "pop"))
+        noisy, events = inject(test.data, test.sfreq, test.channels, every_s=every_s, seed=subject,
+                               kinds=("blink", "emg", "pop"))
         report = {
             "within": evaluate(executed, test, cut(executed, test, test.data)),
             "shift": {
@@ -141,6 +142,21 @@ def _mean(values) -> float | None:
     return round(float(np.mean(v)), 4) if v else None
 
 
+def paired(rows: list[dict], a: str = "off", b: str = "both") -> dict:
+    """Trial by trial, setting ``b`` vs ``a`` over the same trials: how many ``b`` gets right that
+    ``a`` does not (``better``) and the reverse (``worse``), with the two-sided exact sign test
+    (McNemar) p-value of that split: with ~60 trials per protocol, a few points are noise."""
+    from scipy.stats import binomtest
+
+    better = worse = 0
+    for r in rows:
+        for x, y in zip(r[a]["outcomes"], r[b]["outcomes"], strict=True):
+            better += int(y == 1 and x != 1)
+            worse += int(x == 1 and y != 1)
+    n = better + worse
+    return {"better": better, "worse": worse, "p": round(float(binomtest(better, n).pvalue), 4) if n else None}
+
+
 def summarise(per_subject: dict) -> dict:
     cells = {"within": [], "shift": [], "artifacts": []}
     for rep in per_subject.values():
@@ -158,6 +174,8 @@ def summarise(per_subject: dict) -> dict:
             "recentering": _mean(r["recentering"]["accuracy"] for r in rows),
             "abstain_potato": _mean(r["potato"]["abstain"] for r in rows),
             "abstain_recentering": _mean(r["recentering"]["abstain"] for r in rows),
+            "trials": sum(r["off"]["trials"] for r in rows),
+            "paired_on_vs_off": paired(rows),
         }
     return mean
 
@@ -169,12 +187,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--pipeline", choices=("search", "fixed"), default="search",
                     help="search: the model intentd train ships (default); fixed: one pipeline for all")
+    ap.add_argument("--artifact-every", type=float, default=6.0, metavar="S",
+                    help="one injected artifact every S +- 1 s (blink, EMG, pop in turn; default 6)")
     a = ap.parse_args(argv)
     subjects = [int(s) for s in a.subjects.split(",")]
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
-        reports = list(pool.map(subject_report, [(s, a.data, a.pipeline) for s in subjects]))
+        reports = list(pool.map(subject_report, [(s, a.data, a.pipeline, a.artifact_every) for s in subjects]))
     per_subject = {str(s): r for s, r in zip(subjects, reports, strict=True)}
-    print(json.dumps({"pipeline": a.pipeline, "mean": summarise(per_subject), "subjects": per_subject}, indent=1))
+    print(json.dumps({"pipeline": a.pipeline, "artifact_every_s": a.artifact_every, "mean": summarise(per_subject), "subjects": per_subject}, indent=1))
     return 0
 
 
