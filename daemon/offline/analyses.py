@@ -98,45 +98,47 @@ WINDOWS = (160, 320, 480)
 BANDS = ((5.0, 15.0), (8.0, 13.0), (13.0, 30.0), (8.0, 30.0), (5.0, 30.0))
 
 
-def grid(train, test, base, channels, windows=WINDOWS, bands=BANDS, progress=None) -> dict:
+def grid(train, test, base, channels, windows=WINDOWS, bands=BANDS, progress=None, stride: int = 8) -> dict:
     """Table I: accuracy for each window (rows) x band (columns)."""
     table = {}
     for i, w in enumerate(windows):
         for j, b in enumerate(bands):
-            table[(w, b)] = held_out_accuracy(train, test, base, Setting(window=w, band=b, channels=channels))
+            table[(w, b)] = held_out_accuracy(train, test, base, Setting(window=w, band=b, channels=channels), stride)
             if progress:
                 progress(f"Table I {w} x {b[0]:g}-{b[1]:g}", i * len(bands) + j + 1, len(windows) * len(bands))
     return table
 
 
-def feature_table(train, test, base, channels, progress=None) -> dict:
+def feature_table(train, test, base, channels, progress=None, stride: int = 8) -> dict:
     """Table II: raw / covariance / tangent, with and without derivative."""
     cells = [(k, d) for k in ("raw", "covariance", "tangent") for d in (False, True)]
     out = {}
     for i, (k, d) in enumerate(cells):
-        out[(k, d)] = held_out_accuracy(train, test, base, Setting(kind=k, derivative=d, channels=channels))
+        out[(k, d)] = held_out_accuracy(train, test, base, Setting(kind=k, derivative=d, channels=channels), stride)
         if progress:
             progress(f"Table II {k} derivative={d}", i + 1, len(cells))
     return out
 
 
-def classifier_table(train, test, base, channels, progress=None) -> dict:
+def classifier_table(train, test, base, channels, progress=None, stride: int = 8) -> dict:
     """Table III: every classifier of :mod:`daemon.classifier` on tangent vectors (MDM on matrices)."""
     kinds = ("svm", "logreg", "mlp", "forest", "mdm")
     out = {}
     for i, k in enumerate(kinds):
-        out[k] = held_out_accuracy(train, test, base, Setting(classifier=k, channels=channels))
+        out[k] = held_out_accuracy(train, test, base, Setting(classifier=k, channels=channels), stride)
         if progress:
             progress(f"Table III {k}", i + 1, len(kinds))
     return out
 
 
-def region_table(train, test, base, sets: dict[str, tuple[str, ...] | None] | None = None, progress=None) -> dict:
+def region_table(
+    train, test, base, sets: dict[str, tuple[str, ...] | None] | None = None, progress=None, stride: int = 8
+) -> dict:
     """Accuracy per channel subset (the study's four regions by default)."""
     sets = sets or dict(REGIONS)
     out = {}
     for i, (name, chans) in enumerate(sets.items()):
-        out[name] = held_out_accuracy(train, test, base, Setting(channels=chans))
+        out[name] = held_out_accuracy(train, test, base, Setting(channels=chans), stride)
         if progress:
             progress(f"regions {name}", i + 1, len(sets))
     return out

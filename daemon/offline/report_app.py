@@ -26,6 +26,13 @@ from daemon.offline.regions import CHANNEL_SETS, REGIONS
 from daemon.training import calibration_blocks, fit_model, labelled_from_cues
 
 
+def _stride(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--subjects", default="1", help="EEGMMIDB subjects, comma-separated")
     parser.add_argument("--train-runs", default="3,7")
@@ -34,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channels", choices=sorted(CHANNEL_SETS), default="sensorimotor",
                         help="channel set of Tables I-III (default sensorimotor)")
     parser.add_argument("--quick", action="store_true", help="smaller Table I grid (2 windows x 2 bands)")
+    parser.add_argument("--stride", type=_stride, default=8, metavar="N",
+                        help="train and score on every N-th window (default 8; larger is faster and coarser)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
 
@@ -137,12 +146,13 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     chans = CHANNEL_SETS[args.channels]
     bar = progress_bar(f"S{subject:03d}")
     res: dict = {"subject": subject}
-    res["grid"] = analyses.grid(train, test, base, chans, windows, bands, bar)
-    res["features"] = analyses.feature_table(train, test, base, chans, bar)
-    res["classifiers"] = analyses.classifier_table(train, test, base, chans, bar)
-    res["regions"] = analyses.region_table(train, test, base, {**REGIONS, args.channels: chans}, bar)
+    k = args.stride
+    res["grid"] = analyses.grid(train, test, base, chans, windows, bands, bar, stride=k)
+    res["features"] = analyses.feature_table(train, test, base, chans, bar, stride=k)
+    res["classifiers"] = analyses.classifier_table(train, test, base, chans, bar, stride=k)
+    res["regions"] = analyses.region_table(train, test, base, {**REGIONS, args.channels: chans}, bar, stride=k)
     bar("baselines", 0, 1)
-    res["baselines"] = evaluate_baselines(train, test)
+    res["baselines"] = evaluate_baselines(train, test, stride=k)
     bar("baselines", 1, 1)
     # Fig. 4: a model at the report's default setting, streamed like the daemon would.
     from daemon.offline.regions import select
