@@ -18,11 +18,13 @@ import argparse
 import asyncio
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -191,6 +193,10 @@ def main() -> int:
     ap.add_argument("--warmup", type=float, default=None,
                     help="seconds before the start RSS is taken (default: 10%% of the run, 5..60 s)")
     args = ap.parse_args()
+    # stdout carries the JSON only: native libraries (zenoh's Rust log) here and in the child
+    # processes, which inherit fd 1, write to stderr instead.
+    json_out = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
     if args.warmup is None:
         args.warmup = min(60.0, max(5.0, 0.1 * args.seconds))
     from daemon.model import load_model
@@ -209,6 +215,8 @@ def main() -> int:
                                       stderr=subprocess.PIPE, text=True)
             procs.append(router)
             assert router.stderr is not None and "listening" in router.stderr.readline()
+            # Keep draining the router's stderr: a full pipe would block it mid-run.
+            threading.Thread(target=shutil.copyfileobj, args=(router.stderr, sys.stderr), daemon=True).start()
             cfg = {"bus": {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False},
                    "service": {"model_dir": str(tmpd), "default_model": str(model_path.resolve()),
                                "workers": args.workers, "log_level": "warning"}}
@@ -232,7 +240,7 @@ def main() -> int:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
-    print(json.dumps(result))
+    print(json.dumps(result), file=json_out, flush=True)
     ok = result["drops"] == 0 and result["decisions"] == result["decisions_expected"] and result["daemon_exit"] == 0
     return 0 if ok else 1
 

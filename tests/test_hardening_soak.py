@@ -19,7 +19,7 @@ def test_soak_two_minutes_six_streams():
     proc = subprocess.run([sys.executable, "benchmarks/soak.py", "--seconds", "120", "--streams", "6"],
                           cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert proc.stdout.strip(), proc.stderr[-2000:]
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result = json.loads(proc.stdout)  # stdout is the JSON alone (logs go to stderr)
     print("SOAK", json.dumps(result))
     assert result["streams"] == 6 and result["channels"] == 64
     assert result["drops"] == 0 and result["unseen"] == 0 and result["chunks_rejected"] == {}
