@@ -88,6 +88,8 @@ service:  # daemon behaviour
   default_model: null
   # a stream with no chunk for this long is stale (float; > 0, <= 3600)
   stale_after_s: 1.0
+  # a decision whose newest sample arrived longer ago than this (a stalled daemon working off a backlog) is published as label none, reason late, and counted (float; > 0, <= 3600)
+  max_data_age_s: 1.0
   # a stale stream session is closed after this long (float; > 0, <= 86400)
   close_after_s: 30.0
   # status messages per second per stream (float; > 0, <= 100)

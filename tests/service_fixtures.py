@@ -28,7 +28,9 @@ def client_bus(port: int, mode: str = "client") -> BusConfig:
 def service_config(port: int, model_dir: Path, **service) -> IntentdConfig:
     tree = {
         "bus": client_bus(port).model_dump(),
-        "service": {"model_dir": str(model_dir), **service},
+        # Tests publish in bursts faster than real time: a backlog there is not stale data
+        # (tests of service.max_data_age_s set it).
+        "service": {"model_dir": str(model_dir), "max_data_age_s": 3600.0, **service},
         "engine": {"decision": {"threshold": 0.55, "queue": 8}},
     }
     return parse_config(tree, {})

@@ -4,6 +4,7 @@ from corrupt data. Plus stale streams, late join and reload."""
 import asyncio
 import json
 import struct
+import time
 
 import numpy as np
 
@@ -175,6 +176,43 @@ def test_reload_with_good_and_corrupt_model_keeps_buffer(tmp_path):
             await settle(svc, "hup")
             assert len(decisions.items) == n + 1 and decisions.items[-1]["reason"] != "warmup"
             assert decisions.items[-1]["model_id"] == sess.model.model_id
+            decisions.close()
+
+    asyncio.run(main())
+
+
+def test_backlog_after_a_stall_is_never_acted_on(tmp_path):
+    """The daemon's loop stalls while chunks keep arriving: once it works off the backlog, every
+    decision from data older than service.max_data_age_s is published as none/late and counted,
+    and decisions from fresh data are normal again."""
+    save_model(tiny_model(), tmp_path / "slow.npz")
+
+    async def main():
+        # stale_after_s above the stall: the source never went silent, so no window restart.
+        async with running_system(tmp_path, max_data_age_s=0.5, stale_after_s=5.0) as (svc, client, _):
+            loop = asyncio.get_running_loop()
+            decisions = Collector(client, "intentd/slow/decision", loop)
+            put_info(client, "slow")
+            await asyncio.sleep(0.2)
+            chunk = lambda seq: encode_chunk(DATA[seq : seq + 32], seq, seq / 160.0, 7)  # noqa: E731
+            for seq in range(0, 640, 32):  # window full, decisions flow
+                client.put("intentd/slow/eeg", chunk(seq))
+            await decisions.wait_for(20)
+            assert not any(d["reason"] == "late" for d in decisions.items)
+            for seq in range(640, 960, 32):  # 10 chunks arrive while the loop is stuck
+                client.put("intentd/slow/eeg", chunk(seq))
+            time.sleep(1.0)  # blocks the event loop (the daemon's too): a stall
+            backlog = await decisions.wait_for(30)
+            assert [d["reason"] for d in backlog[20:30]] == ["late"] * 10
+            assert all(d["label"] == "none" and d["p_left"] is None for d in backlog[20:30])
+            for seq in range(960, 1280, 32):  # fresh data: decided normally again
+                client.put("intentd/slow/eeg", chunk(seq))
+            fresh = (await decisions.wait_for(40))[30:40]
+            assert not any(d["reason"] == "late" for d in fresh)
+            assert any(d["reason"] == "ok" for d in fresh)
+            sess = svc.streams["slow"].session
+            assert sess.late == 10 and sess.status(0.0).abstained["late"] == 10
+            assert sess.samples_in == 1280 and not sess.dropped  # late data still fed the window
             decisions.close()
 
     asyncio.run(main())

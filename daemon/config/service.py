@@ -15,6 +15,11 @@ class ServiceConfig(Section):
         None, description="model used when no per-stream/per-subject file exists (path)"
     )
     stale_after_s: float = Field(1.0, gt=0, le=3600, description="a stream with no chunk for this long is stale")
+    max_data_age_s: float = Field(
+        1.0, gt=0, le=3600,
+        description="a decision whose newest sample arrived longer ago than this (a stalled daemon working off a "
+        "backlog) is published as label none, reason late, and counted",
+    )
     close_after_s: float = Field(30.0, gt=0, le=86400, description="a stale stream session is closed after this long")
     status_hz: float = Field(1.0, gt=0, le=100, description="status messages per second per stream")
     queue_chunks: int = Field(

@@ -90,8 +90,9 @@ async def stream_zenoh_async(
         cfg = parse_config({
             "bus": client_bus.model_dump(),
             "engine": {"decision": decision.model_dump()},
+            # Replayed faster than real time on purpose: the backlog is expected, not stale data.
             "service": {"model_dir": empty, "default_model": str(Path(model_path).resolve()),
-                        "queue_chunks": 1_000_000},
+                        "queue_chunks": 1_000_000, "max_data_age_s": 3600.0},
         }, {})
         svc = IntentService(cfg)
         stop = asyncio.Event()

@@ -286,7 +286,13 @@ class IntentService:
             return
         if out is None or out.decision is None:
             return
-        decision = out.decision.model_copy(update={"t_published": time.time()})
+        now = time.time()
+        decision = out.decision
+        if now - received > self.cfg.service.max_data_age_s:
+            # Working off a backlog after a stall: the person's intention of seconds ago must not
+            # move the robot now (its own age check sees only t_published).
+            decision = sess.withhold_late(decision)
+        decision = decision.model_copy(update={"t_published": now})
         if self._put(slot.decision_pub, decision.encode()):
             sess.latency.add(decision.t_published - received)
 

@@ -68,6 +68,7 @@ class StreamSession:
         self.samples_in = 0
         self.dropped: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
+        self.late = 0  # decisions withheld because their data was older than service.max_data_age_s
         self.gaps = 0
         self.decisions = 0
         self.chunks = 0
@@ -233,6 +234,11 @@ class StreamSession:
             self.decisions += 1
         return ChunkOutcome(decision, result.proba, result.decisions)
 
+    def withhold_late(self, decision: Decision) -> Decision:
+        """The same decision as an abstention (label none, reason late): its data is too old to act on."""
+        self.late += 1
+        return decision.model_copy(update={"label": "none", "reason": "late", "p_left": None, "p_right": None})
+
     # -- status ----------------------------------------------------------------------------
     def status(self, t: float) -> Status:
         if self.error:
@@ -253,7 +259,7 @@ class StreamSession:
             gaps=self.gaps,
             predictions=counters.predictions if counters else 0,
             decisions=self.decisions,
-            abstained=dict(counters.abstained) if counters else {},
+            abstained={**(dict(counters.abstained) if counters else {}), **({"late": self.late} if self.late else {})},
             latency_ms=self.latency.percentiles_ms(),
             model_id=self.model.model_id if self.model else "",
             error=self.error,

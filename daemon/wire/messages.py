@@ -72,7 +72,7 @@ class Marker(_Message):
 
 DecisionLabel = Literal["left", "right", "none"]
 DecisionReason = Literal[
-    "ok", "below_threshold", "no_majority", "warmup", "artifact", "invalid_window"
+    "ok", "below_threshold", "no_majority", "warmup", "artifact", "invalid_window", "late"
 ]
 
 
