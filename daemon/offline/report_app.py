@@ -201,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
     md = [
         "# intentd offline report",
         f"Subjects {subj}; train runs {args.train_runs}, test runs {args.test_runs}; channel set "
-        f"{args.channels}. Held-out window-wise accuracy on the cue span (every 8th window), "
+        f"{args.channels}. Held-out window-wise accuracy on the cue span (window stride {args.stride}), "
         "mean over subjects; training labels span cue+0.5 s to end+0.5 s.",
         "## Table I: window x band",
         md_table(["window"] + [f"{a:g}-{b:g} Hz" for a, b in bands],
