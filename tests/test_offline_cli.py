@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from daemon.cli import main
 from daemon.model import load_model
-from daemon.offline.datasets import Event, Recording, save_npz
+from daemon.offline.datasets import Recording, save_npz
+from tests.tiny_model import lateralised_recording
 
 FS = 160.0
 CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
@@ -19,17 +19,7 @@ GRID = ["--channel-sets", "all", "--windows", "320", "--bands", "8-30", "--shift
 
 
 def synthetic(seed: int, n_trials: int = 12) -> Recording:
-    rng = np.random.default_rng(seed)
-    trial, rest = int(4 * FS), int(4 * FS)
-    total = n_trials * (trial + rest) + rest
-    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
-    t = np.arange(total) / FS
-    events = []
-    for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
-        a = rest + k * (trial + rest)
-        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
-        events.append(Event(a, trial, "left" if side == 0 else "right"))
-    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+    return lateralised_recording(seed, CHANNELS, n_trials, FS)
 
 
 def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

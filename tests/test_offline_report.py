@@ -12,8 +12,9 @@ import pytest
 
 from daemon.config import parse_config
 from daemon.offline import analyses
-from daemon.offline.datasets import Event, Recording
+from daemon.offline.datasets import Recording
 from daemon.offline.report_app import html_of, md_table
+from tests.tiny_model import lateralised_recording
 
 FS = 160.0
 CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4", "P3", "Pz", "P4"]
@@ -21,19 +22,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def run(seed: int, n_trials: int = 12) -> Recording:
-    """A 10 Hz rhythm on C4 for left, C3 for right trials (4 s), over white noise."""
-    rng = np.random.default_rng(seed)
-    trial, rest = int(4 * FS), int(4 * FS)
-    total = n_trials * (trial + rest) + rest
-    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
-    t = np.arange(total) / FS
-    events = []
-    for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
-        a = rest + k * (trial + rest)
-        col = CHANNELS.index("C4" if side == 0 else "C3")
-        x[a : a + trial, col] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
-        events.append(Event(a, trial, "left" if side == 0 else "right"))
-    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+    return lateralised_recording(seed, CHANNELS, n_trials, FS)
 
 
 @pytest.fixture(scope="module")

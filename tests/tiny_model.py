@@ -1,4 +1,4 @@
-"""A small 8-channel model trained on synthetic class-dependent data (no real EEG needed)."""
+"""Synthetic test data with a known answer (no real EEG needed) and a small model trained on it."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 
 from daemon.config import parse_config
 from daemon.model import Model
+from daemon.offline.datasets import Event, Recording
 from daemon.training import LabelledData, fit_model
 
 CHANNELS = ("C3", "C4", "CZ", "FC3", "FC4", "CP3", "CP4", "PZ")
@@ -31,6 +32,23 @@ def synthetic(n_trials: int = 24, seed: int = 0, sfreq: float = 160.0,
         labels[a : a + trial] = side
         trials[a : a + trial] = k
     return LabelledData(x, sfreq, channels, labels, trials)
+
+
+def lateralised_recording(seed: int, channels, n_trials: int = 12, sfreq: float = 160.0) -> Recording:
+    """Cued trials (4 s, 4 s rest): a 10 Hz rhythm on C4 for left, C3 for right, over white noise."""
+    channels = list(channels)
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * sfreq), int(4 * sfreq)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(channels))) * 5.0
+    t = np.arange(total) / sfreq
+    events = []
+    for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
+        a = rest + k * (trial + rest)
+        col = channels.index("C4" if side == 0 else "C3")
+        x[a : a + trial, col] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, sfreq, channels, events, "S000", f"synthetic:{seed}")
 
 
 @lru_cache(maxsize=4)
