@@ -250,6 +250,9 @@ class StreamSession:
         else:
             state = "running"
         counters = self.engine.counters if self.engine else None
+        abstained = dict(counters.abstained) if counters else {}
+        if self.late:
+            abstained["late"] = self.late
         return Status(
             stream=self.stream,
             state=state,
@@ -259,7 +262,7 @@ class StreamSession:
             gaps=self.gaps,
             predictions=counters.predictions if counters else 0,
             decisions=self.decisions,
-            abstained={**(dict(counters.abstained) if counters else {}), **({"late": self.late} if self.late else {})},
+            abstained=abstained,
             latency_ms=self.latency.percentiles_ms(),
             model_id=self.model.model_id if self.model else "",
             error=self.error,
