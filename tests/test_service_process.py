@@ -118,3 +118,13 @@ def test_sd_notify_ready_watchdog_stopping(tmp_path):
             proc.wait()
         sock.close()
         router.close()
+
+
+def test_live_path_loads_no_training_or_robot_library():
+    """`intentd run` and its workers score with numpy/scipy arrays only: scikit-learn, pyriemann,
+    MNE, matplotlib and MuJoCo stay unloaded (they cost seconds of start-up per process)."""
+    probe = ("import sys, daemon.service.app, daemon.service.supervisor, daemon.model;"
+             "print(','.join(m for m in ('sklearn', 'pyriemann', 'mne', 'matplotlib', 'mujoco') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""

@@ -1,4 +1,8 @@
-"""Classifiers: training (scikit-learn / pyriemann) and array-only live evaluators."""
+"""Classifiers: training (scikit-learn / pyriemann) and array-only live evaluators.
+
+The fitters import scikit-learn and pyriemann when called, so the live path (daemon, workers)
+never loads them: it starts seconds sooner and needs only numpy/scipy to score.
+"""
 
 from __future__ import annotations
 

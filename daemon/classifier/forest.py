@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from sklearn.ensemble import RandomForestClassifier
 
 from daemon.classifier.base import Trained
 
 
 def fit_forest(x: np.ndarray, y: np.ndarray, trees: int, seed: int) -> Trained:
+    from sklearn.ensemble import RandomForestClassifier
+
     est = RandomForestClassifier(n_estimators=trees, min_samples_leaf=5, random_state=seed, n_jobs=1)
     est.fit(x, y)
     left, right, feature, threshold, value, roots = [], [], [], [], [], []

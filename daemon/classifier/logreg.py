@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from sklearn.linear_model import LogisticRegression
 
 from daemon.classifier.base import Trained, expit, two_columns
 
 
 def fit_logreg(x: np.ndarray, y: np.ndarray, c: float, seed: int) -> Trained:
+    from sklearn.linear_model import LogisticRegression
+
     est = LogisticRegression(C=c, max_iter=2000, random_state=seed).fit(x, y)
     params = {"coef": est.coef_[0].astype(np.float64), "intercept": est.intercept_.astype(np.float64)}
     return Trained(est, params)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-from pyriemann.classification import MDM
 
 from daemon.classifier.base import Trained
 from daemon.features.tangent import spd_function
 
 
 def fit_mdm(covs: np.ndarray, y: np.ndarray) -> Trained:
+    from pyriemann.classification import MDM
+
     est = MDM(metric="riemann").fit(covs, y)
     return Trained(est, {"means": np.asarray(est.covmeans_, dtype=np.float64)})
 

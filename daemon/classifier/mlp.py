@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from sklearn.neural_network import MLPClassifier
 
 from daemon.classifier.base import Trained, expit, two_columns
 
 
 def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int, seed: int) -> Trained:
+    from sklearn.neural_network import MLPClassifier
+
     est = MLPClassifier(
         hidden_layer_sizes=(hidden,), activation="relu", alpha=1e-3, max_iter=500,
         early_stopping=True, random_state=seed,

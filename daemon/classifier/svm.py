@@ -8,9 +8,6 @@ avoids ``SVC(probability=True)`` (deprecated in scikit-learn 1.9) and keeps one 
 from __future__ import annotations
 
 import numpy as np
-from sklearn.calibration import CalibratedClassifierCV
-from sklearn.model_selection import StratifiedGroupKFold
-from sklearn.svm import SVC
 
 from daemon.classifier.base import Trained, expit, two_columns
 
@@ -18,6 +15,10 @@ from daemon.classifier.base import Trained, expit, two_columns
 def fit_svm(
     x: np.ndarray, y: np.ndarray, groups: np.ndarray, c: float, gamma: float | str, folds: int, seed: int
 ) -> Trained:
+    from sklearn.calibration import CalibratedClassifierCV
+    from sklearn.model_selection import StratifiedGroupKFold
+    from sklearn.svm import SVC
+
     splits = list(StratifiedGroupKFold(n_splits=folds, shuffle=True, random_state=seed).split(x, y, groups))
     est = CalibratedClassifierCV(
         SVC(kernel="rbf", C=c, gamma=gamma), method="sigmoid", cv=splits, ensemble=False
