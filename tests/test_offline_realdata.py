@@ -6,14 +6,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
-FAST_GRID = ["--channel-sets", "sensorimotor", "--windows", "320", "--bands", "8-30",
-             "--shifts", "0.5", "--C", "1", "--gammas", "0.1,0.3"]
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
@@ -48,18 +47,24 @@ def check(summary: dict) -> None:
     assert z["confusion"] == p["confusion"]
 
 
-@pytest.mark.realdata
-@pytest.mark.skipif(not HAVE[1], reason="../shared/data (EEGMMIDB S001) absent")
-def test_subject1_small_grid(tmp_path: Path) -> None:
-    summary = train_and_evaluate(1, tmp_path, FAST_GRID)
-    check(summary)
-    assert summary["sample_accuracy"] > 0.55  # measured 0.70 for S001; chance is 0.5
+@pytest.fixture(scope="module")
+def full_grid_runs(tmp_path_factory):
+    """The exact acceptance commands for every subject present, two subjects at a time: each
+    is one single-threaded process, and the machine has two cores."""
+    pool = ThreadPoolExecutor(max_workers=2)
+    runs = {s: pool.submit(train_and_evaluate, s, tmp_path_factory.mktemp(f"s{s}"), [])
+            for s in (1, 2, 3, 4) if HAVE[s]}
+    yield runs
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 @pytest.mark.slow
 @pytest.mark.realdata
 @pytest.mark.parametrize("subject", [1, 2, 3, 4])
-def test_full_grid_exact_commands(subject: int, tmp_path: Path) -> None:
+def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     if not HAVE[subject]:
         pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
-    check(train_and_evaluate(subject, tmp_path, []))
+    summary = full_grid_runs[subject].result()
+    check(summary)
+    if subject == 1:
+        assert summary["sample_accuracy"] > 0.55  # measured 0.64 for S001; chance is 0.5
