@@ -205,3 +205,5 @@ robot:  # robot adapter
   record_height: 360
   # frames per simulated second when recording (float; > 0, <= 60)
   record_fps: 15.0
+  # multisamples per pixel when rendering (0: off, about 2x faster under OSMesa) (int; >= 0, <= 16)
+  record_antialias: 4

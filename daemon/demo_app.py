@@ -222,7 +222,9 @@ async def demo(args: argparse.Namespace) -> dict:
             else calibrate_synthetic(args.seed, args.calibration_trials, calib, out))
         cfg = base.model_copy(update={
             "bus": bus,
-            "robot": base.robot.model_copy(update={"record_fps": 10.0, "record_width": 320, "record_height": 240}),
+            # A small GIF without multisampling: OSMesa renders it in half the time.
+            "robot": base.robot.model_copy(update={"record_fps": 10.0, "record_width": 320, "record_height": 240,
+                                                   "record_antialias": 0}),
             "service": base.service.model_copy(update={"default_model": str(model_path.resolve()),
                                                        "model_dir": str(out.resolve())}),
         })

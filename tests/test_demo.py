@@ -13,12 +13,12 @@ def test_demo_runs_and_is_better_than_chance(tmp_path):
     out = tmp_path / "demo"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     proc = subprocess.run(
-        [sys.executable, "-m", "daemon", "demo", "--duration", "40", "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "daemon", "demo", "--duration", "30", "--out", str(out), "--quiet"],
         capture_output=True, text=True, timeout=400, env=env, cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["decisions"] >= 350  # 10 per second for 40 s, minus start-up
+    assert summary["decisions"] >= 250  # 10 per second for 30 s, minus start-up
     assert summary["trials"] >= 3 and summary["sample_accuracy"] > 0.5
     assert summary["latency_ms_p50"] is not None and summary["fetches"] >= 1
     assert summary["daemon_status"]["samples_dropped"] == {}

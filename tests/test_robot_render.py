@@ -39,6 +39,10 @@ except Exception as exc:  # no GL backend on this machine
     sys.exit(3)
 rec.save(out / "run.gif")
 rec.save(out / "frames")
+plain = FrameRecorder(sim.model, 160, 120, fps=5.0, antialias=0)
+plain.snapshots = rec.snapshots
+smooth, jagged = rec.render()[-1].astype(float), plain.render()[-1].astype(float)
+print(sim.model.vis.quality.offsamples, abs(smooth - jagged).mean())
 print(len(rec.snapshots))
 """
 
@@ -64,8 +68,12 @@ def test_renders_frames_offscreen(tmp_path):
         reasons.append(f"{backend}: {proc.stdout.strip()}")
     else:
         pytest.skip("no GL backend can be created (install libosmesa6 or libegl1): " + "; ".join(reasons))
-    n = int(proc.stdout.strip().splitlines()[-1])
+    *_, aa, count = proc.stdout.strip().splitlines()
+    n = int(count)
     assert n == 5
+    # Without multisampling only edges change, and the model's own setting (4) is left as it was.
+    samples, diff = aa.split()
+    assert samples == "4" and 0 < float(diff) < 3
     pngs = sorted((tmp_path / "frames").glob("frame_*.png"))
     assert len(pngs) == n
     frames = [iio.imread(p) for p in pngs]

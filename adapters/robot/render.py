@@ -29,9 +29,11 @@ class FrameRecorder:
         fps: float = 20.0,
         camera: str = NAMES["camera"],
         max_frames: int = 5000,
+        antialias: int | None = None,
     ) -> None:
         self.model = model
         self.width, self.height, self.fps = width, height, fps
+        self.antialias = antialias  # multisamples; None keeps the model's <quality offsamples>
         self.camera = camera if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) >= 0 else -1
         self.max_frames = max_frames
         self.snapshots: list[np.ndarray] = []
@@ -48,7 +50,13 @@ class FrameRecorder:
     def render(self) -> list[np.ndarray]:
         """Render every snapshot (H x W x 3 uint8). Raises if no GL context can be created."""
         data = mujoco.MjData(self.model)
-        renderer = mujoco.Renderer(self.model, self.height, self.width)
+        saved = self.model.vis.quality.offsamples
+        if self.antialias is not None:  # read when the renderer's GL context is made
+            self.model.vis.quality.offsamples = self.antialias
+        try:
+            renderer = mujoco.Renderer(self.model, self.height, self.width)
+        finally:
+            self.model.vis.quality.offsamples = saved
         try:
             frames = []
             for qpos in self.snapshots:

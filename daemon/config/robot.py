@@ -123,6 +123,9 @@ class RobotConfig(Section):
     record_width: int = Field(480, ge=64, le=1920, description="width of recorded frames, px")
     record_height: int = Field(360, ge=64, le=1080, description="height of recorded frames, px")
     record_fps: float = Field(15.0, gt=0, le=60, description="frames per simulated second when recording")
+    record_antialias: int = Field(
+        4, ge=0, le=16, description="multisamples per pixel when rendering (0: off, about 2x faster under OSMesa)"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:
