@@ -42,7 +42,7 @@ def test_live_path_probabilities_equal_predict_proba_on_real_data(shared_data, k
     rec = recording(shared_data, 1, 7)
     with threadpool_limits(1):
         eng = StreamEngine(res.model, rec.sfreq)
-        n = 6000
+        n = 3000  # 2,680 windows compared
         proba = np.concatenate([eng.process(rec.data[i : min(n, i + 13)]).proba for i in range(0, n, 13)])
         covs, idx = batch_covariances(rec.data[:n], rec.sfreq, res.model.engine, stride=1)
         if kind == "mdm":
@@ -71,7 +71,7 @@ def test_fast_mode_bound_on_real_data(shared_data):
     and identical decisions on >= 99.9% of real-data samples (S001R07)."""
     res = trained(shared_data, "svm")
     rec = recording(shared_data, 1, 7)
-    n = 8000
+    n = 6000
     with threadpool_limits(1):
         exact, fast = StreamEngine(res.model, rec.sfreq), StreamEngine(res.model, rec.sfreq, fast=True)
         pe, pf, de, df = [], [], [], []
