@@ -118,3 +118,16 @@ def test_model_file_with_unsupported_zip_version_is_an_artifact_error(tmp_path):
     (tmp_path / "z.npz").write_bytes(bytes(raw))
     with pytest.raises(ArtifactError):
         load_model(tmp_path / "z.npz")
+
+
+def test_model_file_with_an_encrypted_entry_is_an_artifact_error(tmp_path):
+    """Found by fuzz/run.py (4 of 100,000 inputs): zipfile raises RuntimeError for an entry
+    flagged encrypted."""
+    from fuzz.targets import _npz, good_model_arrays
+
+    raw = bytearray(_npz(good_model_arrays()))
+    i = raw.index(b"PK\x01\x02")  # first central directory entry: general-purpose flags at +8
+    raw[i + 8] |= 0x01  # bit 0: encrypted
+    (tmp_path / "e.npz").write_bytes(bytes(raw))
+    with pytest.raises(ArtifactError, match="encrypted"):
+        load_model(tmp_path / "e.npz")

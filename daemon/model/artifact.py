@@ -120,6 +120,10 @@ def load_model(path: str | Path) -> Model:
     try:
         raw = p.read_bytes()  # bounded above; parsing from memory leaks no file handle on errors
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+            # zipfile raises RuntimeError (not BadZipFile) for a member flagged encrypted.
+            locked = [i.filename for i in npz.zip.infolist() if i.flag_bits & 0x1]
+            if locked:
+                raise ArtifactError(f"{p}: encrypted entries {locked} (a model file is a plain .npz)")
             contents = {k: npz[k] for k in npz.files}
     except OSError as exc:
         raise ArtifactError(f"{p}: cannot read model file: {exc}") from None
