@@ -2,7 +2,9 @@
 
 One process tree, no hardware, no router to install: an in-process Zenoh router on loopback,
 a synthetic EEG source with cues (or an EEGMMIDB replay with ``--dataset eegmmidb``), a
-calibration that trains a model when none is given, the daemon, and the MuJoCo robot adapter,
+calibration that trains a model when none is given (synthetic: on the session's first
+``--calibration-trials`` trials; the live part is the rest of that session, as in the study's
+protocol), the daemon, and the MuJoCo robot adapter,
 all talking over real Zenoh sessions. Live decisions and robot state are shown on stderr; at
 the end a summary (accuracy, latency, fetches) is printed as JSON and written with a GIF/MP4
 of the robot and a plot of the probabilities against the cues.
@@ -33,8 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", choices=["synthetic", "eegmmidb"], default="synthetic", help="EEG source")
     p.add_argument("--data-path", default="../shared/data", help="EEGMMIDB root (with --dataset eegmmidb)")
     p.add_argument("--subject", type=int, default=1, help="EEGMMIDB subject (train runs 3,7; live run 11)")
-    p.add_argument("--seed", type=int, default=7, help="seed of the synthetic EEG")
-    p.add_argument("--calibration-trials", type=int, default=30, help="synthetic calibration trials")
+    p.add_argument("--seed", type=int, default=7, help="seed of the synthetic EEG (its subject and session)")
+    p.add_argument("--calibration-trials", type=int, default=30,
+                   help="synthetic trials recorded for calibration before the live part (skipped, not trained on, "
+                        "with --model)")
     p.add_argument("--record", default="robot.gif", help="robot video file name in --out ('' to skip)")
     p.add_argument("--config", default=None, help="config.yaml (the bus section is replaced by loopback)")
     p.add_argument("--quiet", action="store_true", help="no live display")
@@ -65,25 +69,27 @@ class Observed:
     robot: list[tuple[float, dict]] = field(default_factory=list)
 
 
-def calibrate_synthetic(seed: int, trials: int, engine_cfg, out: Path):
-    """Record ``trials`` cued trials of synthetic EEG (generated, not streamed) and train on them."""
-    from adapters.sources.synthetic import SyntheticEEG
+def record_calibration(gen, trials: int):
+    """The first ``trials`` cued trials of a fresh ``gen`` as a recording (generated, not
+    streamed); ``gen`` is left at the rest onset that follows them, where the live part starts."""
+    if gen.position:
+        raise ValueError("calibration records the start of a session: the generator has been read")
+    scheduled = gen.schedule.covering(0)
+    while len(scheduled) < trials + 1:
+        scheduled = gen.schedule.covering(scheduled[-1].rest_onset + 1)
+    return gen.generate(scheduled[trials].rest_onset)
+
+
+def calibrate_synthetic(rec, engine_cfg, out: Path) -> Path:
+    """Train on a calibration recording of synthetic EEG; write ``out/model.npz``."""
     from daemon.model import save_model
     from daemon.offline.labelling import cue_labels
     from daemon.training import LabelledData, fit_model
 
-    gen = SyntheticEEG(seed=seed)
-    _progress("calibration: recording", 0.0)
-    scheduled = gen.schedule.covering(0)
-    while len(scheduled) < trials + 1:
-        scheduled = gen.schedule.covering(scheduled[-1].rest_onset + 1)
-    n = scheduled[trials].rest_onset
-    rec = gen.generate(n)
-    _progress("calibration: recording", 1.0)
     labels, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s=LABEL_PRE_S, post_s=LABEL_POST_S)
     _progress("calibration: training", 0.1)
     res = fit_model([LabelledData(rec.data, rec.sfreq, rec.channels, labels, tri)], engine_cfg,
-                    {"dataset": "synthetic", "subject": f"synthetic-{seed}", "trials": trials})
+                    {"dataset": "synthetic", "subject": rec.subject, "trials": len(np.unique(tri[tri >= 0]))})
     _progress("calibration: training", 1.0)
     path = out / "model.npz"
     save_model(res.model, path)
@@ -217,9 +223,19 @@ async def demo(args: argparse.Namespace) -> dict:
     try:
         # Calibration uses every 16th window: neighbours are near-duplicates (see docs/performance.md).
         calib = base.engine.model_copy(update={"features": base.engine.features.model_copy(update={"train_stride": 16})})
+        gen = None
+        if args.dataset == "synthetic":
+            # As in the study: calibrate on the first trials of a session, then go live on the
+            # rest of the same session (same synthetic subject, data the model has not seen).
+            from adapters.sources.synthetic import SyntheticEEG
+
+            gen = SyntheticEEG(seed=args.seed)
+            _progress("calibration: recording", 0.0)
+            calibration = record_calibration(gen, args.calibration_trials)
+            _progress("calibration: recording", 1.0)
         model_path = Path(args.model) if args.model else (
-            calibrate_eegmmidb(args.data_path, args.subject, calib, out) if args.dataset == "eegmmidb"
-            else calibrate_synthetic(args.seed, args.calibration_trials, calib, out))
+            calibrate_eegmmidb(args.data_path, args.subject, calib, out) if gen is None
+            else calibrate_synthetic(calibration, calib, out))
         cfg = base.model_copy(update={
             "bus": bus,
             # A small GIF without multisampling: OSMesa renders it in half the time.
@@ -260,13 +276,8 @@ async def demo(args: argparse.Namespace) -> dict:
             def produce() -> None:
                 replay(rec, pub, chunk=16, stop=stop_source)
         else:
-            from adapters.sources.synthetic import (
-                SyntheticEEG,
-                stream_synthetic,
-                synthetic_stream_info,
-            )
+            from adapters.sources.synthetic import stream_synthetic, synthetic_stream_info
 
-            gen = SyntheticEEG(seed=args.seed + 1000)  # live session: other data than calibration
             pub = StreamPublisher(src_z, prefix, synthetic_stream_info(gen, "demo"))
 
             def produce() -> None:
