@@ -41,3 +41,19 @@ def endpoint() -> Iterator[str]:
         yield ep
     finally:
         router.close()
+
+
+def query_one(session, key: str, timeout: float = 10.0) -> bytes:
+    """The first reply to a query on ``key``, asked again until ``timeout``: a queryable
+    declared a moment ago may not have reached the router yet (a get then has no reply).
+    The daemon does the same: it re-asks for an unknown stream's description every second."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        replies = [r.ok for r in session.get(key, timeout=1.0) if r.ok is not None]
+        if replies:
+            return replies[0].payload.to_bytes()
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no reply to a query on {key!r} within {timeout} s")
+        time.sleep(0.05)
