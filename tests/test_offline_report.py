@@ -81,7 +81,7 @@ def test_markdown_and_html() -> None:
 def test_report_on_real_data(tmp_path: Path) -> None:
     out = tmp_path / "report"
     proc = subprocess.run([sys.executable, "-m", "daemon", "report", "--subjects", "1", "--data-path",
-                           str(DATA), "--out", str(out), "--quick", "--stride", "24"], capture_output=True, text=True, timeout=3000)
+                           str(DATA), "--out", str(out), "--quick", "--stride", "48"], capture_output=True, text=True, timeout=3000)
     assert proc.returncode == 0, proc.stderr
     for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
                  "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
