@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -43,17 +44,15 @@ def endpoint() -> Iterator[str]:
         router.close()
 
 
-def query_one(session, key: str, timeout: float = 10.0) -> bytes:
-    """The first reply to a query on ``key``, asked again until ``timeout``: a queryable
-    declared a moment ago may not have reached the router yet (a get then has no reply).
-    The daemon does the same: it re-asks for an unknown stream's description every second."""
-    import time
-
+def query_replies(session, key: str, timeout: float = 10.0) -> list[bytes]:
+    """The replies to a query on ``key``, asked again until some arrive or ``timeout``: a
+    queryable declared a moment ago may not have reached the router yet (a get then has no
+    reply). The daemon does the same: it re-asks for an unknown stream's description every second."""
     deadline = time.monotonic() + timeout
     while True:
-        replies = [r.ok for r in session.get(key, timeout=1.0) if r.ok is not None]
+        replies = [r.ok.payload.to_bytes() for r in session.get(key, timeout=1.0) if r.ok is not None]
         if replies:
-            return replies[0].payload.to_bytes()
+            return replies
         if time.monotonic() > deadline:
             raise AssertionError(f"no reply to a query on {key!r} within {timeout} s")
         time.sleep(0.05)

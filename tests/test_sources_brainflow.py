@@ -21,7 +21,7 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-from tests.conftest import query_one
+from tests.conftest import query_replies
 
 SYNTH = int(BoardIds.SYNTHETIC_BOARD.value)
 
@@ -64,7 +64,8 @@ def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None
     thread.start()
     try:
         assert ready.wait(20) and "error" not in result, result.get("error")
-        info = decode_json(query_one(dst, "intentd/bf/info"), StreamInfo)
+        (reply,) = query_replies(dst, "intentd/bf/info")
+        info = decode_json(reply, StreamInfo)
         time.sleep(0.5)
         boards[0].insert_marker(2.0)  # "right"
         time.sleep(1.5)

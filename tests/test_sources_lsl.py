@@ -16,7 +16,7 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-from tests.conftest import query_one
+from tests.conftest import query_replies
 
 FS = 250.0
 EEG = ["C3", "Cz", "C4", "Pz"]
@@ -74,7 +74,8 @@ def test_lsl_outlet_to_zenoh_delivers_every_sample_with_names_rate_and_markers(e
         while not pubs[0].eeg_publisher.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
         # The late-joining subscriber asks for the description.
-        info = decode_json(query_one(dst, "intentd/lsl1/info"), StreamInfo)
+        (reply,) = query_replies(dst, "intentd/lsl1/info")
+        info = decode_json(reply, StreamInfo)
         assert info.channels == EEG and info.sfreq == FS and info.units == "uV"
 
         rng = np.random.default_rng(1)

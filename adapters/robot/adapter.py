@@ -53,8 +53,7 @@ class RobotAdapter:
         self.sim = RobotSim(config.robot, prefix=self.prefix, wall_clock=wall_clock, telemetry=telemetry)
         rc = config.robot
         if recorder is True:
-            recorder = FrameRecorder(self.sim.model, rc.record_width, rc.record_height, rc.record_fps,
-                                     antialias=rc.record_antialias)
+            recorder = FrameRecorder.from_config(self.sim.model, rc)
         self.recorder: FrameRecorder | None = recorder or None
         self.overruns = 0
         self.handler_errors = 0

@@ -84,8 +84,7 @@ def _demo(config, sides: list[str], record: str | None) -> dict:
 
     rc = config.robot
     sim = RobotSim(rc, prefix=config.bus.prefix)
-    recorder = (FrameRecorder(sim.model, rc.record_width, rc.record_height, rc.record_fps,
-                              antialias=rc.record_antialias) if record else None)
+    recorder = FrameRecorder.from_config(sim.model, rc) if record else None
     summary = run_fetches(sim, sides, every=(lambda s: recorder.capture(s.data)) if recorder else None)
     if recorder is not None:
         log.info("rendering %d frames to %s", len(recorder.snapshots), record)

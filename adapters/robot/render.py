@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from adapters.robot.scene import NAMES
+from daemon.config.robot import RobotConfig
 
 
 class FrameRecorder:
@@ -38,6 +39,11 @@ class FrameRecorder:
         self.max_frames = max_frames
         self.snapshots: list[np.ndarray] = []
         self._next_t = 0.0
+
+    @classmethod
+    def from_config(cls, model: mujoco.MjModel, rc: RobotConfig) -> FrameRecorder:
+        """A recorder with the ``robot.record_*`` settings."""
+        return cls(model, rc.record_width, rc.record_height, rc.record_fps, antialias=rc.record_antialias)
 
     def capture(self, data: mujoco.MjData) -> bool:
         """Store a snapshot if a frame is due at ``data.time``; True if one was stored."""
