@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     only = next((a for a in argv if a in COMMANDS), None)
     parser = build_parser(only)
     args = parser.parse_args(argv)
+    if getattr(args, "quiet", False):
+        from daemon.progress import set_quiet
+
+        set_quiet(True)  # every progress bar of this process
     module = importlib.import_module(COMMANDS[args.command][0])
     return int(module.run(args) or 0)
 

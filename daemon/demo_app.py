@@ -56,8 +56,9 @@ def _free_port() -> int:
 
 
 def _progress(label: str, frac: float) -> None:
-    bar = "#" * int(30 * frac)
-    print(f"\r{label:<28} [{bar:<30}] {100 * frac:5.1f}%", end="" if frac < 1 else "\n", file=sys.stderr, flush=True)
+    from daemon import progress
+
+    progress.step(label, frac)
 
 
 @dataclass

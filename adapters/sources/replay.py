@@ -8,6 +8,7 @@ and never shifts the following ones: timing errors do not accumulate.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,7 @@ def replay(
     stop: threading.Event | None = None,
     max_samples: int | None = None,
     t_start: float | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> ReplayStats:
     """Publish ``recording`` through ``publisher`` in real time (blocking; run it in a thread).
 
@@ -96,6 +98,9 @@ def replay(
         End after this many samples.
     t_start : float, optional
         Source timestamp (Unix s) of the first sample; now by default.
+    progress : callable, optional
+        Called with the number of samples of each chunk once it is due (e.g. a tqdm bar's
+        ``update``).
 
     Returns
     -------
@@ -110,8 +115,14 @@ def replay(
         raise SourceError("max_samples must be >= 1")
     stats = ReplayStats()
     passes = _Passes(recording, loop, stats)
+
+    def read(n: int) -> tuple[np.ndarray, list[Event]]:
+        if progress is not None:
+            progress(n)
+        return passes.read(n)
+
     paced_publish(
-        publisher, recording.sfreq, passes.read, chunk=chunk, speed=speed, stop=stop,
+        publisher, recording.sfreq, read, chunk=chunk, speed=speed, stop=stop,
         max_samples=max_samples, t_start=t_start, size=passes.size,
         keep_late=100_000, stats=stats,  # bounded: a looping replay runs for days
     )

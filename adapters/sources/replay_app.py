@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from adapters.sources.cli_common import (
@@ -15,6 +16,7 @@ from adapters.sources.cli_common import (
     stop_on_signals,
 )
 from adapters.sources.replay import recording_stream_info, replay
+from daemon import progress
 from daemon.offline.datasets import (
     EEGMMIDB_MAPPING,
     InvalidRequestError,
@@ -27,15 +29,21 @@ from daemon.offline.datasets import (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", nargs="?", help="recording: .npz (intentd), or EDF/BDF/FIF/... via MNE")
+    parser.add_argument("file", nargs="?", help="recording: .npz (intentd), .xdf (LabRecorder), or EDF/BDF/FIF/... via MNE")
     parser.add_argument("--dataset", choices=["eegmmidb"], help="replay runs of a dataset instead of a file")
     parser.add_argument("--subject", type=positive_int, help="dataset subject number")
     parser.add_argument("--runs", default="3,7,11", help="comma-separated runs (default 3,7,11)")
     parser.add_argument("--data-path", default="../shared/data", help="dataset root (MNE layout)")
     parser.add_argument(
         "--mapping", default=None,
-        help="annotation=label pairs for EDF/BDF/FIF files (default T0=rest,T1=left,T2=right)",
+        help="annotation=label pairs for EDF/BDF/FIF files, marker=label for XDF (default T0=rest,T1=left,T2=right)",
     )
+    parser.add_argument("--xdf-stream", metavar="NAME|TYPE",
+                        help="XDF: the EEG stream by name or type (default: the only EEG-type stream)")
+    parser.add_argument("--xdf-resample", action="store_true",
+                        help="XDF: resample onto the nominal-rate grid from the timestamps instead of "
+                             "keeping every sample (irregular-rate streams are always resampled)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--speed", type=positive_float, default=1.0, help="pace factor (2 = twice as fast)")
     parser.add_argument("--loop", action="store_true", help="start again at the end")
     parser.add_argument("--duration", type=positive_float, help="stop after this many seconds of recording")
@@ -65,7 +73,8 @@ def load_recording(args: argparse.Namespace) -> Recording:
     if path.suffix == ".npz":
         return load_npz(path)
     mapping = EEGMMIDB_MAPPING if args.mapping is None else parse_mapping(args.mapping)
-    return load_file(path, mapping)
+    return load_file(path, mapping, xdf_stream=args.xdf_stream, xdf_resample=args.xdf_resample,
+                     on_note=lambda note: print(f"note: {note}", file=sys.stderr, flush=True))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,10 +84,12 @@ def run(args: argparse.Namespace) -> int:
         stop = stop_on_signals()
         with open_stream(bus_config(args), info) as publisher:
             max_samples = None if args.duration is None else max(1, round(args.duration * info.sfreq))
-            stats = replay(
-                recording, publisher, chunk=args.chunk, speed=args.speed, loop=args.loop,
-                stop=stop, max_samples=max_samples,
-            )
+            total = max_samples if max_samples is not None or args.loop else recording.n_samples
+            with progress.bar(f"replay x{args.speed:g}", total, unit="sample") as bar:
+                stats = replay(
+                    recording, publisher, chunk=args.chunk, speed=args.speed, loop=args.loop,
+                    stop=stop, max_samples=max_samples, progress=bar.update,
+                )
         print(
             f"replayed {stats.samples} samples in {stats.chunks} chunks, {stats.markers} markers, "
             f"{stats.passes} pass(es); latest chunk {stats.max_late_s * 1e3:.2f} ms after its deadline"

@@ -1,4 +1,4 @@
-"""EEG recordings for training, evaluation and replay: EEGMMIDB runs, any MNE-readable file, npz.
+"""EEG recordings for training, evaluation and replay: EEGMMIDB runs, any MNE-readable file, XDF, npz.
 
 Pure data handling (MNE + numpy), no bus. Every loader returns :class:`Recording` objects whose
 samples are float64 microvolts in (n_samples, n_channels) layout and whose events carry the
@@ -8,7 +8,7 @@ labels the rest of intentd understands (``"left"``, ``"right"``, ``"rest"``).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -231,19 +231,32 @@ def load_eegmmidb(
 
 
 def load_file(
-    path: str | Path, mapping: Mapping[str, str], *, subject: str = ""
+    path: str | Path,
+    mapping: Mapping[str, str],
+    *,
+    subject: str = "",
+    xdf_stream: str | None = None,
+    xdf_resample: bool = False,
+    on_note: Callable[[str], None] | None = None,
 ) -> Recording:
-    """Load the EEG channels of any file MNE reads (EDF, BDF, FIF, BrainVision, ...).
+    """Load the EEG channels of any file MNE reads (EDF, BDF, FIF, BrainVision, ...) or of an XDF file.
 
     Parameters
     ----------
     path : str | Path
-        The file.
+        The file; ``.xdf`` files are read by :func:`daemon.offline.xdf.read_xdf`.
     mapping : dict of str to str
-        Annotation description -> event label, e.g. ``{"T1": "left", "T2": "right"}``.
-        Annotations whose description is not in the mapping are ignored.
+        Annotation description (XDF: marker text) -> event label, e.g.
+        ``{"T1": "left", "T2": "right"}``. Annotations whose description is not in the mapping
+        are ignored.
     subject : str
         Subject identifier stored in the recording.
+    xdf_stream : str, optional
+        XDF only: name or type of the EEG stream (default: the only stream of type EEG).
+    xdf_resample : bool
+        XDF only: resample a regular stream onto its nominal-rate grid from its timestamps.
+    on_note : callable, optional
+        Called with each line XDF loading has to report (segments joined, markers dropped...).
 
     Returns
     -------
@@ -261,6 +274,13 @@ def load_file(
     path = Path(path)
     if not mapping or any(not str(v) for v in mapping.values()):
         raise InvalidRequestError("mapping must map annotation descriptions to non-empty labels")
+    if path.suffix.lower() == ".xdf":
+        from daemon.offline.xdf import read_xdf  # imports datasets: a top-level import would cycle
+
+        loaded = read_xdf(path, mapping, stream=xdf_stream, resample=xdf_resample, subject=subject)
+        for note in loaded.notes if on_note else ():
+            on_note(note)
+        return loaded.recording
     if not path.is_file():
         raise DataNotFoundError(f"recording {path} does not exist")
     rec = _read_mne(path, dict(mapping), standardize=False)

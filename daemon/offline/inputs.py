@@ -29,13 +29,25 @@ def add_data_arguments(parser: argparse.ArgumentParser, default_runs: str) -> No
     parser.add_argument("--data-path", metavar="DIR", help="directory holding MNE-eegbci-data "
                         "(default: config offline data path or ./data)")
     parser.add_argument("--file", action="append", default=[], metavar="PATH",
-                        help="EDF/BDF/FIF/... file or intentd recording (repeatable)")
+                        help="EDF/BDF/FIF/XDF/... file or intentd recording (repeatable)")
     parser.add_argument("--mapping", default='{"T1": "left", "T2": "right", "T0": "rest"}',
-                        metavar="JSON", help="annotation -> left/right/rest for --dataset file")
+                        metavar="JSON", help="annotation (XDF: marker text) -> left/right/rest for "
+                                             "--dataset file")
+    add_xdf_arguments(parser)
     parser.add_argument("--labels", choices=["cue", "mocap"], default="cue",
                         help="trial spans from cue markers, or from the motion capture of "
                              "intentd recordings (1 s before movement onset to its end)")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_xdf_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--xdf-stream`` and ``--xdf-resample`` (XDF files only)."""
+    parser.add_argument("--xdf-stream", metavar="NAME|TYPE",
+                        help="XDF: the EEG stream by name or type (default: the only EEG-type stream)")
+    parser.add_argument("--xdf-resample", action="store_true",
+                        help="XDF: resample onto the nominal-rate grid from the timestamps instead of "
+                             "keeping every sample (irregular-rate streams are always resampled)")
 
 
 def parse_runs(text: str) -> list[int]:
@@ -57,7 +69,8 @@ def load_inputs(args: argparse.Namespace) -> list[Recording]:
         raise SystemExit(f"--dataset {args.dataset} needs --file PATH")
     if args.dataset == "file":
         mapping = json.loads(args.mapping)
-        return [load_file(p, mapping) for p in args.file]
+        return [load_file(p, mapping, xdf_stream=args.xdf_stream, xdf_resample=args.xdf_resample,
+                          on_note=lambda note: eprint(f"note: {note}")) for p in args.file]
     from daemon.offline.recorder import load_recording, mocap_events
 
     out = []
@@ -78,19 +91,8 @@ def eprint(*parts: object) -> None:
 
 
 def progress_bar(label: str) -> Callable[[str, int, int], None]:
-    """A stderr progress bar ``progress(what, done, total)`` (carriage return, one line)."""
+    """A tqdm progress callback ``progress(what, done, total)`` on stderr (silent off a TTY or
+    with ``--quiet``)."""
+    from daemon.progress import reporter
 
-    last = [-1]
-
-    def show(what: str, done: int, total: int) -> None:
-        width = 30
-        filled = int(width * done / max(total, 1))
-        if filled == last[0] and done < total:
-            return
-        last[0] = filled
-        sys.stderr.write(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {what:<40}")
-        if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show
+    return reporter(label)

@@ -1,0 +1,158 @@
+"""XDF in: the XDF project's example files through pyxdf, replay over real Zenoh, the daemon."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adapters.sources.publisher import StreamPublisher
+from adapters.sources.replay import recording_stream_info, replay
+from adapters.sources.replay_app import load_recording
+from daemon.bus import open_session
+from daemon.cli import build_parser
+from daemon.model import save_model
+from daemon.offline.datasets import FormatError, InvalidRequestError, load_file
+from daemon.offline.xdf import list_streams, read_xdf
+from daemon.service.channels import ChannelMismatch
+from tests.conftest import SHARED_DATA
+from tests.service_fixtures import client_bus, running_system
+from tests.test_sources_replay import Collector, client, wait_matching
+from tests.tiny_model import CHANNELS, tiny_model
+
+XDF = SHARED_DATA / "xdf"
+pytestmark = pytest.mark.skipif(not (XDF / "minimal.xdf").is_file(), reason=f"XDF examples not found under {XDF}")
+EMPTY = ("Empty data stream: test stream 0 counter", "Empty marker stream: test stream 0 counter")
+
+
+def pyxdf_streams(name: str) -> dict[str, dict]:
+    import pyxdf
+
+    streams, _ = pyxdf.load_xdf(str(XDF / name))
+    return {s["info"]["name"][0]: s for s in streams}
+
+
+def test_minimal_has_pyxdf_values_and_its_markers_as_events() -> None:
+    mapping = {"Hello": "left", "World": "right"}
+    rec = load_file(XDF / "minimal.xdf", mapping)
+    ref = pyxdf_streams("minimal.xdf")
+    eeg, markers = ref["SendDataC"], ref["SendDataString"]
+    np.testing.assert_array_equal(rec.data, np.asarray(eeg["time_series"], dtype=np.float64))
+    assert rec.data[0].tolist() == [192.0, 255.0, 238.0] and rec.data[-1].tolist() == [15.0, 25.0, 35.0]
+    assert rec.sfreq == 10.0 and rec.channels == ["Ch1", "Ch2", "Ch3"]
+    # Each mapped marker lands on the EEG sample nearest its synchronised time; "LSL" markers
+    # are not mapped, so every event lasts until the next mapped one.
+    t = np.asarray(eeg["time_stamps"])
+    expected = [(int(np.argmin(abs(t - tm))), mapping[v[0]])
+                for v, tm in zip(markers["time_series"], markers["time_stamps"], strict=True) if v[0] in mapping]
+    assert [(e.onset, e.label) for e in rec.events] == expected == [(2, "left"), (3, "right"), (6, "left"), (7, "right")]
+    assert [e.duration for e in rec.events] == [1, 3, 1, 2]
+
+
+def test_stream_choice_errors_list_the_streams() -> None:
+    names = [s.name for s in list_streams(XDF / "empty_streams.xdf")]
+    with pytest.raises(InvalidRequestError, match="no numeric stream of type EEG") as exc:
+        load_file(XDF / "empty_streams.xdf", {"x": "left"})
+    assert all(repr(n) in str(exc.value) for n in names)
+    with pytest.raises(InvalidRequestError, match="several numeric streams named or of type 'data'"):
+        load_file(XDF / "empty_streams.xdf", {"x": "left"}, xdf_stream="data")
+    with pytest.raises(FormatError, match=f"stream {EMPTY[0]!r} has no samples"):
+        load_file(XDF / "empty_streams.xdf", {"x": "left"}, xdf_stream=EMPTY[0])
+    # The non-empty data stream loads; the empty ones are reported, not fatal.
+    got = read_xdf(XDF / "empty_streams.xdf", {"x": "left"}, stream="Data stream: test stream 0 counter")
+    assert got.recording.data[:, 0].tolist() == list(range(10)) and got.recording.sfreq == 1.0
+    assert any(EMPTY[1] in n and "empty" in n for n in got.notes)
+    assert any(EMPTY[0] in n and "skipped" in n for n in got.notes)
+
+
+def test_empty_streams_file_is_a_one_line_error_naming_them() -> None:
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "replay", str(XDF / "empty_streams.xdf")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("intentd: error: empty_streams.xdf:")
+    assert all(repr(name) in lines[0] for name in EMPTY)
+
+
+def replay_args(*extra: str):
+    return build_parser("replay").parse_args(["replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG", *extra])
+
+
+def test_clock_resets_replays_every_sample_once_with_monotonic_t0(endpoint: str) -> None:
+    rec = load_recording(replay_args())
+    ref = pyxdf_streams("clock_resets.xdf")["BioSemi"]
+    assert rec.n_samples == 27_815 and rec.sfreq == 100.0 and len(rec.channels) == 8
+    src, dst = client(endpoint), client(endpoint)
+    try:
+        pub = StreamPublisher(src, "intentd", recording_stream_info(rec, "xdf"))
+        col = Collector(dst, "xdf")
+        try:
+            wait_matching(pub)
+            stats = replay(rec, pub, chunk=128, speed=2000.0)
+            col.wait(stats.samples, timeout=30)
+            time.sleep(0.2)  # a duplicate would arrive now
+        finally:
+            col.close()
+            pub.close()
+    finally:
+        dst.close()
+        src.close()
+    from daemon.wire import decode_chunk
+
+    chunks = [decode_chunk(p) for _, p in col.chunks]
+    assert stats.samples == 27_815
+    assert [c.seq for c in chunks] == list(range(0, 27_815, 128))  # in order, none twice, none lost
+    t0 = np.array([c.t0 for c in chunks])
+    assert np.all(np.diff(t0) >= 0)
+    np.testing.assert_allclose(np.diff(t0), 128 / 100.0, rtol=1e-6)  # the 274 s reset gap is not replayed
+    np.testing.assert_array_equal(np.concatenate([c.data for c in chunks]),
+                                  np.asarray(ref["time_series"], dtype=np.float32))
+
+
+def test_cli_replays_clock_resets_in_full(endpoint: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "daemon.cli", "replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
+         "--speed", "2000", "--chunk", "100", "--mode", "client", "--connect", endpoint],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "replayed 27815 samples in 279 chunks" in proc.stdout
+    assert "segments joined at sample 12876" in proc.stderr  # the clock reset is reported
+
+
+def test_daemon_takes_the_xdf_stream_with_the_models_channels_and_refuses_it_without(tmp_path: Path) -> None:
+    rec = load_recording(replay_args()).crop(0, 600)  # 6 s at 100 Hz
+    save_model(tiny_model("svm", tuple(rec.channels)), tmp_path / "xdfok.npz")
+    save_model(tiny_model(), tmp_path / "xdfbad.npz")  # C3, C4, ...: not in the file
+
+    async def main():
+        async with running_system(tmp_path) as (svc, _client, port):
+            src = open_session(client_bus(port))
+            out = {}
+            try:
+                for stream in ("xdfok", "xdfbad"):
+                    with StreamPublisher(src, "intentd", recording_stream_info(rec, stream)) as pub:
+                        wait_matching(pub)
+                        await asyncio.get_running_loop().run_in_executor(
+                            None, lambda p=pub: replay(rec, p, chunk=20, speed=5.0))
+                        await asyncio.sleep(0.5)
+                        sess = svc.streams[stream].session
+                        out[stream] = (sess.status(time.time()), sess)
+            finally:
+                src.close()
+            return out
+
+    out = asyncio.run(main())
+    ok, ok_sess = out["xdfok"]
+    assert ok.state == "running" and ok_sess.info.sfreq == 100.0
+    assert ok.samples_in == 600 and ok.samples_dropped == {} and ok.chunks_rejected == {}
+    # 100 Hz in, resampled to the model's 160 Hz: 160 outputs per second of data.
+    outputs = ok.predictions + sum(ok.abstained.values())
+    assert abs(outputs - 600 * 160 / 100) <= 2 and ok.predictions > 0
+    bad, bad_sess = out["xdfbad"]
+    assert bad.state == "error" and bad_sess.error == str(ChannelMismatch(list(CHANNELS)))
