@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("daemon.offline.evaluate_app", "stream held-out data through the live path and score it"),
     "report": ("daemon.offline.report_app", "the study's analyses: tables, plots, HTML/Markdown report"),
     "record": ("daemon.offline.record_app", "record a stream's EEG, markers and mocap from Zenoh"),
+    "export-bids": ("daemon.offline.bids_app", "write a recording directory as an EEG-BIDS run (mne-bids)"),
     "protocol": ("daemon.offline.protocol_app", "publish randomised left/right cues as markers"),
     "replay": ("adapters.sources.replay_app", "publish a recording or dataset run as a live stream"),
     "synth": ("adapters.sources.synthetic_app", "publish synthetic EEG with cues (embedded default source)"),

@@ -296,9 +296,31 @@ def _read_mne(path: Path, mapping: dict[str, str], *, standardize: bool) -> Reco
         raise FormatError(f"MNE cannot read {path}: {exc}") from exc
     if standardize:
         mne.datasets.eegbci.standardize(raw)
+    return recording_from_raw(raw, mapping, str(path))
+
+
+def recording_from_raw(raw, mapping: Mapping[str, str], name: str = "raw") -> Recording:
+    """The EEG channels of an ``mne.io.Raw`` (microvolts) with its mapped annotations as events.
+
+    Parameters
+    ----------
+    raw : mne.io.BaseRaw
+        Preloaded raw data.
+    mapping : dict of str to str
+        Annotation description -> event label; other annotations are ignored.
+    name : str
+        What the raw came from, for error messages.
+
+    Raises
+    ------
+    FormatError
+        No EEG channel.
+    """
+    import mne
+
     picks = mne.pick_types(raw.info, eeg=True, exclude=[])
     if len(picks) == 0:
-        raise FormatError(f"{path} has no EEG channel")
+        raise FormatError(f"{name} has no EEG channel")
     channels = [raw.ch_names[i] for i in picks]
     data = raw.get_data(picks=picks, units="uV").T
     ann = raw.annotations
@@ -433,5 +455,6 @@ __all__ = [
     "load_eegmmidb",
     "load_file",
     "load_npz",
+    "recording_from_raw",
     "save_npz",
 ]

@@ -20,10 +20,14 @@ DEFAULT_DATA_PATH = Path("data")
 
 def add_data_arguments(parser: argparse.ArgumentParser, default_runs: str) -> None:
     """``--dataset``, ``--subject``, ``--runs``, ``--data-path``, ``--file``, ``--mapping``."""
-    parser.add_argument("--dataset", choices=["eegmmidb", "file", "recording"], default="eegmmidb",
-                        help="eegmmidb (PhysioNet, MNE layout), file (any MNE-readable file) or "
-                             "recording (intentd's own, written by `intentd record`)")
-    parser.add_argument("--subject", type=int, default=1, metavar="N", help="EEGMMIDB subject 1-109")
+    parser.add_argument("--dataset", choices=["eegmmidb", "file", "recording", "bids"], default="eegmmidb",
+                        help="eegmmidb (PhysioNet, MNE layout), file (any MNE-readable file or XDF), "
+                             "recording (intentd's own, written by `intentd record`) or bids (EEG-BIDS)")
+    parser.add_argument("--subject", default="1", metavar="N|LABEL",
+                        help="EEGMMIDB subject 1-109, or the BIDS sub- label with --dataset bids")
+    parser.add_argument("--bids-root", metavar="DIR", help="BIDS root for --dataset bids")
+    parser.add_argument("--bids-session", metavar="LABEL", help="BIDS ses- label (default: every session)")
+    parser.add_argument("--bids-task", metavar="LABEL", help="BIDS task- label (default: every task)")
     parser.add_argument("--runs", default=default_runs, metavar="R,R",
                         help=f"EEGMMIDB runs, comma-separated (default {default_runs})")
     parser.add_argument("--data-path", metavar="DIR", help="directory holding MNE-eegbci-data "
@@ -64,7 +68,17 @@ def load_inputs(args: argparse.Namespace) -> list[Recording]:
     """The recordings named on the command line."""
     if args.dataset == "eegmmidb":
         path = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
-        return load_eegmmidb(args.subject, parse_runs(args.runs), path)
+        try:
+            subject = int(args.subject)
+        except ValueError:
+            raise SystemExit(f"--subject must be an EEGMMIDB subject number, got {args.subject!r}") from None
+        return load_eegmmidb(subject, parse_runs(args.runs), path)
+    if args.dataset == "bids":
+        from daemon.offline.bids import load_bids
+
+        if not args.bids_root:
+            raise SystemExit("--dataset bids needs --bids-root DIR")
+        return load_bids(args.bids_root, args.subject, session=args.bids_session, task=args.bids_task)
     if not args.file:
         raise SystemExit(f"--dataset {args.dataset} needs --file PATH")
     if args.dataset == "file":

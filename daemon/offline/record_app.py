@@ -10,6 +10,7 @@ import time
 
 from daemon.bus import open_session
 from daemon.config import load_config
+from daemon.offline.bids_app import add_bids_arguments, export
 from daemon.offline.recorder import Recorder
 
 
@@ -21,9 +22,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="PATH", help="config.yaml (bus section)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint")
     parser.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh mode")
+    bids = parser.add_argument_group("EEG-BIDS", "export the recording when it ends (needs --bids, --subject, --task)")
+    add_bids_arguments(bids, required=False)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.bids and not (args.subject and args.task):
+        print("intentd record: error: --bids needs --subject and --task", file=sys.stderr)
+        return 2
     bus = load_config(args.config).bus.with_overrides(args.connect, args.mode)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -46,4 +52,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"intentd record: error: {rec.error} (the {rec.samples} samples written stay readable)",
               file=sys.stderr)
         return 1
-    return 0
+    return export(args, args.out) if args.bids else 0
