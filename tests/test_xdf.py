@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import subprocess
 import sys
 import time
@@ -156,3 +157,34 @@ def test_daemon_takes_the_xdf_stream_with_the_models_channels_and_refuses_it_wit
     assert abs(outputs - 600 * 160 / 100) <= 2 and ok.predictions > 0
     bad, bad_sess = out["xdfbad"]
     assert bad.state == "error" and bad_sess.error == str(ChannelMismatch(list(CHANNELS)))
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_train_and_evaluate_read_xdf_with_their_mapping(command: str, capsys) -> None:
+    from daemon.offline.inputs import load_inputs
+
+    extra = ["--out", "m.npz"] if command == "train" else ["--model", "m.npz"]
+    args = build_parser(command).parse_args(
+        [command, "--dataset", "file", "--file", str(XDF / "clock_resets.xdf"), "--xdf-stream", "BioSemi",
+         "--mapping", '{"Test": "left", "Blah": "right"}', *extra])
+    (rec,) = load_inputs(args)
+    assert rec.n_samples == 27_815 and rec.source == "xdf:clock_resets.xdf:BioSemi"
+    assert {e.label for e in rec.events} == {"left", "right"} and len(rec.events) == 47
+    assert "note: stream 'BioSemi': segments joined at sample 12876" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path) -> None:
+    common = ["--dataset", "file", "--file", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
+              "--mapping", '{"Test": "left", "Blah": "right"}']
+    model = tmp_path / "xdf.npz"
+    cli = [sys.executable, "-m", "daemon.cli"]
+    trained = subprocess.run(cli + ["train", *common, "--out", str(model), "--windows", "200", "--bands", "5-15",
+                                    "--C", "1", "--gammas", "1", "--shifts", "0", "--channel-sets", "all",
+                                    "--folds", "3", "--stride", "32"], capture_output=True, text=True, timeout=300)
+    assert trained.returncode == 0, trained.stderr
+    evaluated = subprocess.run(cli + ["evaluate", *common, "--model", str(model), "--json"],
+                               capture_output=True, text=True, timeout=300)
+    assert evaluated.returncode == 0, evaluated.stderr
+    summary = json.loads(evaluated.stdout)
+    assert summary["source"] == "xdf:clock_resets.xdf:BioSemi" and summary["n_trials"] == 47
