@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -106,27 +107,44 @@ def test_recorded_eegmmidb_excerpt_round_trips_through_bids(shared_data: Path, e
         load_bids(root, "S002")
 
 
-def test_export_bids_cli_and_train_reads_bids_back(endpoint: str, tmp_path: Path) -> None:
+def test_record_bids_then_train_on_it_from_the_command_line(endpoint: str, tmp_path: Path, capsys) -> None:
     from tests.tiny_model import lateralised_recording
 
     rec = lateralised_recording(3, ["C3", "CZ", "C4", "FC3", "FC4", "CP3", "CP4", "PZ"], n_trials=12)
-    record_replay(endpoint, rec, tmp_path / "rec")
     cli = [sys.executable, "-m", "daemon.cli"]
-    done = subprocess.run(cli + ["export-bids", str(tmp_path / "rec"), "--bids", str(tmp_path / "bids"),
-                                 "--subject", "X1", "--task", "lr", "--line-freq", "50"],
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "sub-X1_task-lr_eeg.vhdr" in done.stdout
+    bids = ["--bids", str(tmp_path / "bids"), "--subject", "X1", "--task", "lr", "--line-freq", "50"]
+    recorder = subprocess.Popen(cli + ["record", "--stream", "bids", "--out", str(tmp_path / "rec"), "--mode", "client",
+                                       "--connect", endpoint, *bids], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+    try:
+        src = client(endpoint)
+        try:
+            with StreamPublisher(src, "intentd", recording_stream_info(rec, "bids")) as pub:
+                wait_matching(pub)
+                replay(rec, pub, chunk=32, speed=40.0)
+        finally:
+            src.close()
+        eeg = tmp_path / "rec" / "eeg.f32"
+        deadline = time.monotonic() + 20
+        while not (eeg.exists() and eeg.stat().st_size == rec.data.size * 4):
+            assert time.monotonic() < deadline, "the recorder did not get every sample"
+            time.sleep(0.05)
+        recorder.send_signal(signal.SIGINT)
+        out, err = recorder.communicate(timeout=60)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate()
+    assert recorder.returncode == 0, err
+    assert "sub-X1_task-lr_eeg.vhdr" in out and f"({rec.n_samples} samples, 12 events)" in out
+    from daemon.cli import main
+
+    assert main(["export-bids", str(tmp_path / "rec"), *bids]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exists" in err
     model = tmp_path / "m.npz"
-    trained = subprocess.run(cli + ["train", "--dataset", "bids", "--bids-root", str(tmp_path / "bids"),
-                                    "--subject", "X1", "--out", str(model), "--windows", "320",
-                                    "--bands", "5-15", "--C", "1", "--gammas", "1", "--shifts", "0",
-                                    "--channel-sets", "all", "--folds", "3", "--stride", "16"],
-                             capture_output=True, text=True, timeout=300)
-    assert trained.returncode == 0, trained.stderr
-    assert "bids:sub-X1_task-lr_eeg" in trained.stderr and model.is_file()
-    report = json.loads(Path(str(model) + ".report.json").read_text())
-    assert report["n_windows"] > 0
-    bad = subprocess.run(cli + ["export-bids", str(tmp_path / "rec"), "--bids", str(tmp_path / "bids"),
-                                "--subject", "X1", "--task", "lr"], capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "exists" in bad.stderr
+    assert main(["train", "--dataset", "bids", "--bids-root", str(tmp_path / "bids"), "--subject", "X1",
+                 "--out", str(model), "--windows", "320", "--bands", "5-15", "--C", "1", "--gammas", "1",
+                 "--shifts", "0", "--channel-sets", "all", "--folds", "3", "--stride", "16"]) == 0
+    assert "training on bids:sub-X1_task-lr_eeg" in capsys.readouterr().err
+    assert json.loads(Path(str(model) + ".report.json").read_text())["n_windows"] > 0

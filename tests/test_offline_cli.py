@@ -40,7 +40,7 @@ def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFi
     assert summary["n_trials"] == 12
     assert summary["sample_accuracy"] > 0.9 and summary["decision_accuracy"] > 0.9
     assert summary["published"]["n_outputs"] == -(-synthetic(3).n_samples // 32)
-    assert "stream [" in captured.err
+    assert captured.err.startswith("evaluating ") and "\r" not in captured.err  # no bar off a TTY
 
 
 def test_unknown_run_is_refused(tmp_path: Path) -> None:

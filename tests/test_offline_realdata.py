@@ -28,7 +28,7 @@ def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
     e = intentd("evaluate", "--model", str(model), "--dataset", "eegmmidb", "--subject", str(subject),
                 "--runs", "11", "--data-path", str(DATA), "--json", "--zenoh", "--speed", "40")
     assert e.returncode == 0, e.stderr
-    assert "stream [" in e.stderr  # progress on stderr, JSON alone on stdout
+    assert "\r" not in e.stderr  # no progress bar in a pipe; JSON alone on stdout
     return json.loads(e.stdout)
 
 

@@ -86,7 +86,7 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
                  "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
         assert (out / name).stat().st_size > 0
-    assert "S001 [" in proc.stderr  # progress bar
+    assert "\r" not in proc.stderr  # no progress bar in a pipe (tests/test_progress.py: on a TTY)
 
 
 def test_baselines_learn_the_rhythm(split) -> None:
