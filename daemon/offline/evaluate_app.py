@@ -68,7 +68,11 @@ def run(args: argparse.Namespace) -> int:
         from daemon.offline.zenoh_eval import stream_zenoh
 
         eprint(f"replaying through Zenoh at {args.speed:g} x real time")
-        trace = stream_zenoh(args.model, rec, chunk=args.chunk, speed=args.speed, decision=decision)
+        from daemon import progress
+
+        with progress.bar("zenoh", rec.n_samples, unit="sample") as zbar:
+            trace = stream_zenoh(args.model, rec, chunk=args.chunk, speed=args.speed, decision=decision,
+                                 progress=zbar.update)
         summary["zenoh"] = score(trace, rec, span)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)

@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="train and score on every N-th window (default 8; larger is faster and coarser)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def _plot_setup():

@@ -14,6 +14,7 @@ import json
 import socket
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,7 @@ async def stream_zenoh_async(
     speed: float = 1.0,
     decision: DecisionConfig | None = None,
     timeout: float = 600.0,
+    progress: Callable[[int], object] | None = None,
 ) -> Trace:
     """Replay ``recording`` over a loopback Zenoh router to an in-process daemon.
 
@@ -70,6 +72,8 @@ async def stream_zenoh_async(
         Decision stage of the daemon (default: the model's).
     timeout : float
         Give up (TimeoutError) when decisions stop arriving for this long.
+    progress : callable, optional
+        Called with the size of each replayed chunk (a tqdm bar's ``update``).
     """
     from daemon.model import load_model
 
@@ -107,7 +111,8 @@ async def stream_zenoh_async(
             await _wait(lambda: publisher.eeg_publisher.matching_status.matching, 30, "the daemon's EEG route")
             halt = threading.Event()
             replay_task = asyncio.create_task(
-                asyncio.to_thread(replay, recording, publisher, chunk=chunk, speed=speed, stop=halt))
+                asyncio.to_thread(replay, recording, publisher, chunk=chunk, speed=speed, stop=halt,
+                                  progress=progress))
             n_chunks = -(-recording.n_samples // chunk)
             last = recording.n_samples - 1
             try:
