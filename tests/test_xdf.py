@@ -188,3 +188,29 @@ def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path) -
     assert evaluated.returncode == 0, evaluated.stderr
     summary = json.loads(evaluated.stdout)
     assert summary["source"] == "xdf:clock_resets.xdf:BioSemi" and summary["n_trials"] == 47
+
+
+@pytest.mark.parametrize("resample", [False, True])
+def test_clock_resets_markers_land_on_the_nearest_sample_across_the_reset(resample: bool) -> None:
+    mapping = {"Test": "left", "Blah": "right"}
+    got = read_xdf(XDF / "clock_resets.xdf", mapping, stream="EEG", resample=resample)
+    ref = pyxdf_streams("clock_resets.xdf")
+    eeg, markers = ref["BioSemi"], ref["MyMarkerStream"]
+    t, x = np.asarray(eeg["time_stamps"]), np.asarray(eeg["time_series"], dtype=np.float64)
+    (a0, b0), (a1, b1) = eeg["info"]["segments"]
+    rec = got.recording
+    if resample:  # each segment on a 100 Hz grid from its first timestamp
+        sizes = [int(np.floor((t[b] - t[a]) * 100 + 1e-9)) + 1 for a, b in ((a0, b0), (a1, b1))]
+        assert rec.n_samples == sum(sizes) and rec.sfreq == 100.0
+        grid = np.concatenate([t[a0] + np.arange(sizes[0]) / 100, t[a1] + np.arange(sizes[1]) / 100])
+        np.testing.assert_allclose(rec.data[[0, sizes[0]]], x[[a0, a1]])
+        assert any("resampled to" in n for n in got.notes)
+    else:
+        grid = t
+        assert rec.n_samples == len(t) and any("effective rate 92.93 Hz" in n for n in got.notes)
+    tm = [float(s) for v, s in zip(markers["time_series"], markers["time_stamps"], strict=True) if v[0] in mapping]
+    assert len(rec.events) == len(tm) == 47  # every mapped marker falls inside a segment
+    step = np.median(np.diff(grid))
+    for ev, when in zip(rec.events, sorted(tm), strict=True):
+        assert abs(grid[ev.onset] - when) <= step / 2 + 1e-9
+    assert any(ev.onset >= (sizes[0] if resample else a1) for ev in rec.events)  # some after the reset
