@@ -214,3 +214,13 @@ def test_clock_resets_markers_land_on_the_nearest_sample_across_the_reset(resamp
     for ev, when in zip(rec.events, sorted(tm), strict=True):
         assert abs(grid[ev.onset] - when) <= step / 2 + 1e-9
     assert any(ev.onset >= (sizes[0] if resample else a1) for ev in rec.events)  # some after the reset
+
+
+def test_train_refuses_a_bad_xdf_file_in_one_line() -> None:
+    from daemon.offline.inputs import load_inputs
+
+    args = build_parser("train").parse_args(
+        ["train", "--dataset", "file", "--file", str(XDF / "empty_streams.xdf"), "--out", "m.npz"])
+    with pytest.raises(SystemExit, match=f"^intentd: error: empty_streams.xdf: .*{EMPTY[1]}") as exc:
+        load_inputs(args)
+    assert "\n" not in str(exc.value)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from daemon.offline.datasets import (
+    DatasetError,
     Recording,
     load_eegmmidb,
     load_file,
@@ -78,13 +79,19 @@ def load_inputs(args: argparse.Namespace) -> list[Recording]:
 
         if not args.bids_root:
             raise SystemExit("--dataset bids needs --bids-root DIR")
-        return load_bids(args.bids_root, args.subject, session=args.bids_session, task=args.bids_task)
+        try:
+            return load_bids(args.bids_root, args.subject, session=args.bids_session, task=args.bids_task)
+        except DatasetError as exc:
+            raise SystemExit(f"intentd: error: {exc}") from None
     if not args.file:
         raise SystemExit(f"--dataset {args.dataset} needs --file PATH")
     if args.dataset == "file":
         mapping = json.loads(args.mapping)
-        return [load_file(p, mapping, xdf_stream=args.xdf_stream, xdf_resample=args.xdf_resample,
-                          on_note=lambda note: eprint(f"note: {note}")) for p in args.file]
+        try:
+            return [load_file(p, mapping, xdf_stream=args.xdf_stream, xdf_resample=args.xdf_resample,
+                              on_note=lambda note: eprint(f"note: {note}")) for p in args.file]
+        except DatasetError as exc:  # a bad file or stream choice: one line, no traceback
+            raise SystemExit(f"intentd: error: {exc}") from None
     from daemon.offline.recorder import load_recording, mocap_events
 
     out = []
