@@ -174,19 +174,17 @@ def test_train_and_evaluate_read_xdf_with_their_mapping(command: str, capsys) ->
 
 
 @pytest.mark.slow
-def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path) -> None:
+def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path, capsys) -> None:
+    from daemon.cli import main
+
     common = ["--dataset", "file", "--file", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
               "--mapping", '{"Test": "left", "Blah": "right"}']
     model = tmp_path / "xdf.npz"
-    cli = [sys.executable, "-m", "daemon.cli"]
-    trained = subprocess.run(cli + ["train", *common, "--out", str(model), "--windows", "200", "--bands", "5-15",
-                                    "--C", "1", "--gammas", "1", "--shifts", "0", "--channel-sets", "all",
-                                    "--folds", "3", "--stride", "32"], capture_output=True, text=True, timeout=300)
-    assert trained.returncode == 0, trained.stderr
-    evaluated = subprocess.run(cli + ["evaluate", *common, "--model", str(model), "--json"],
-                               capture_output=True, text=True, timeout=300)
-    assert evaluated.returncode == 0, evaluated.stderr
-    summary = json.loads(evaluated.stdout)
+    assert main(["train", *common, "--out", str(model), "--windows", "200", "--bands", "5-15", "--C", "1",
+                 "--gammas", "1", "--shifts", "0", "--channel-sets", "all", "--folds", "3", "--stride", "64"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", *common, "--model", str(model), "--json", "--chunk", "64"]) == 0
+    summary = json.loads(capsys.readouterr().out)
     assert summary["source"] == "xdf:clock_resets.xdf:BioSemi" and summary["n_trials"] == 47
 
 
