@@ -222,3 +222,27 @@ def test_train_refuses_a_bad_xdf_file_in_one_line() -> None:
     with pytest.raises(SystemExit, match=f"^intentd: error: empty_streams.xdf: .*{EMPTY[1]}") as exc:
         load_inputs(args)
     assert "\n" not in str(exc.value)
+
+
+def test_an_irregular_stream_is_resampled_with_its_labels_and_units(tmp_path: Path) -> None:
+    from tests.xdf_writer import write_xdf
+
+    rng = np.random.default_rng(0)
+    t = np.sort(rng.uniform(0, 10, 900))  # irregular: no nominal rate, ~90 samples/s
+    x = np.column_stack([np.sin(t), np.cos(3 * t)]).astype(np.float32) * np.float32(1e-5)  # volts
+    path = write_xdf(tmp_path / "irregular.xdf", [
+        {"name": "amp", "type": "EEG", "srate": 0, "fmt": "float32", "t": t, "x": x,
+         "channels": [("C3", "volts"), ("C4", "volts")]},
+        {"name": "cues", "type": "Markers", "srate": 0, "fmt": "string", "t": [2.0, 5.0], "x": ["go-left", "go-right"]},
+    ])
+    got = read_xdf(path, {"go-left": "left", "go-right": "right"})
+    rec = got.recording
+    assert rec.channels == ["C3", "C4"] and rec.sfreq == 90.0  # the effective rate, rounded
+    grid = t[0] + np.arange(rec.n_samples) / 90.0
+    assert rec.n_samples == int((t[-1] - t[0]) * 90) + 1
+    for j in range(2):  # volts -> microvolts, interpolated at the grid
+        np.testing.assert_allclose(rec.data[:, j], np.interp(grid, t, x[:, j].astype(np.float64)) * 1e6, rtol=1e-6)
+    assert [(e.onset, e.label) for e in rec.events] == [(round((2.0 - t[0]) * 90), "left"),
+                                                         (round((5.0 - t[0]) * 90), "right")]
+    assert got.notes == (f"stream 'amp': 900 samples resampled to {rec.n_samples} at 90 Hz",)
+    assert read_xdf(path, {"go-left": "left"}, sfreq=50.0).recording.sfreq == 50.0

@@ -183,6 +183,13 @@ def _segments(info: dict, n: int) -> list[tuple[int, int]]:
     return segs
 
 
+def _effective_rate(t: np.ndarray, segs) -> float:
+    """Samples per second of clock time within the segments (pyxdf gives 0 for irregular streams)."""
+    steps = sum(b - a - 1 for a, b in segs)
+    span = sum(float(t[b - 1] - t[a]) for a, b in segs)
+    return steps / span if span > 0 else 0.0
+
+
 def _resample(x: np.ndarray, t: np.ndarray, segs, sfreq: float):
     """Linear interpolation of each segment onto a grid at ``sfreq`` starting at its first time."""
     parts, times, new_segs, pos = [], [], [], 0
@@ -269,7 +276,7 @@ def read_xdf(
     if assumed:
         notes.append(f"stream {chosen.name!r}: channel units missing or unknown, taken as microvolts")
     segs = _segments(raw["info"], len(t))
-    effective = float(raw["info"].get("effective_srate") or 0.0)
+    effective = _effective_rate(t, segs)
     if chosen.nominal_srate > 0 and not resample:
         rate = chosen.nominal_srate
         if effective > 0 and abs(effective / rate - 1) > 0.01:
