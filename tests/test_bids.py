@@ -77,7 +77,7 @@ def test_recorded_eegmmidb_excerpt_round_trips_through_bids(shared_data: Path, e
     base = root / "sub-S001" / "ses-01" / "eeg" / "sub-S001_ses-01_task-motor_run-3"
     sidecar = json.loads(Path(f"{base}_eeg.json").read_text())
     assert sidecar["SamplingFrequency"] == 160.0 and sidecar["PowerLineFrequency"] == 60.0
-    assert sidecar["EEGChannelCount"] == 64 and sidecar["TaskName"] == "motor"
+    assert sidecar["EEGChannelCount"] == 64 and sidecar["TaskName"] == "motor" and sidecar["Manufacturer"] == "n/a"
     channels = tsv(Path(f"{base}_channels.tsv"))
     assert [c["name"] for c in channels] == recorded.channels and {c["type"] for c in channels} == {"EEG"}
     events = tsv(Path(f"{base}_events.tsv"))

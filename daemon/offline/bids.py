@@ -144,6 +144,7 @@ def _describe_eeg(bp, meta: dict) -> None:
     sidecar = bp.copy().update(extension=".json")
     update_sidecar_json(sidecar, {
         "EEGReference": "n/a",  # unknown to the recorder: the amplifier's own
+        "Manufacturer": "n/a",  # mne-bids names Brain Products for any BrainVision file
         "RecordingType": "continuous",
         "SoftwareFilters": "n/a",
         "TaskDescription": f"intentd recording of stream {meta.get('stream', '')!r} "
