@@ -71,7 +71,7 @@ def test_recorded_eegmmidb_excerpt_round_trips_through_bids(shared_data: Path, e
     bp = BIDSPath(root=root, subject="S001", session="01", task="motor", run=3, datatype="eeg")
     raw = read_raw_bids(bp, verbose="error")
     assert raw.info["sfreq"] == 160.0 and raw.info["line_freq"] == 60.0
-    report = make_report(root, verbose="error")
+    report = " ".join(make_report(root, verbose="error").split())  # wrapped text: compare words
     assert "1 participants" in report and "sampled at 160.0 Hz with line noise at 60.0 Hz" in report
     # ... the sidecars say what the spec requires ...
     base = root / "sub-S001" / "ses-01" / "eeg" / "sub-S001_ses-01_task-motor_run-3"
