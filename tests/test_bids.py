@@ -103,6 +103,8 @@ def test_recorded_eegmmidb_excerpt_round_trips_through_bids(shared_data: Path, e
 
     with pytest.raises(InvalidRequestError, match="exists"):
         export_bids(tmp_path / "rec", root, subject="S001", session="01", task="motor", run=3)
+    with pytest.raises(InvalidRequestError, match="invalid BIDS entity"):
+        export_bids(tmp_path / "rec", root, subject="S_1", task="motor")
     with pytest.raises(DataNotFoundError, match="no EEG run of sub-S002"):
         load_bids(root, "S002")
 
