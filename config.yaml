@@ -12,6 +12,10 @@ bus:  # Zenoh deployment
   multicast_scouting: true
   # first chunks of every key expression (str)
   prefix: "intentd"
+  # Zenoh link lease announced to peers (transport/link/tx/lease): a silent link is closed after this long, so a lost host's liveliness tokens vanish (failover detection, docs/scaling.md); Zenoh's default is 10000 (int; >= 100, <= 600000)
+  lease_ms: 1000
+  # keep-alive messages per lease period (transport/link/tx/keep_alive) on an idle link (int; >= 1, <= 64)
+  keep_alive: 4
   # path to a full Zenoh JSON5 config (ACL, TLS); the keys above override it (str | None)
   zenoh_config_file: null
 engine:  # signal path and classifier
@@ -98,17 +102,15 @@ service:  # daemon behaviour
   queue_chunks: 1024
   # streams served at once (more are refused and counted) (int; >= 1, <= 65536)
   max_streams: 256
-  # worker processes; streams are sharded by name across them (scale with cores) (int; >= 1, <= 64)
+  # worker processes on this machine; each joins the daemon membership and streams are shared by rendezvous hashing over all daemons of all machines (docs/scaling.md) (int; >= 1, <= 64)
   workers: 1
-  # this process's shard index (set by the supervisor for workers) (int; >= 0, <= 63)
-  shard: 0
   # send WATCHDOG=1 to systemd when WATCHDOG_USEC is set (bool)
   watchdog: true
   # BLAS threads of the live path (1: scale with processes) (int; >= 1, <= 256)
   blas_threads: 1
   # float32 kernel evaluation (documented error bound, see docs/performance.md) (bool)
   fast_mode: false
-  # id of this daemon (liveliness token); default host-pid (str | None)
+  # id of this daemon (liveliness token <prefix>/daemon/<id>, the key of its share of streams); default host-pid; set a stable one so that a restarted daemon takes back the same streams (str | None)
   daemon_id: null
   # log level (one of debug / info / warning / error)
   log_level: "info"

@@ -168,11 +168,12 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
     cmd = [sys.executable, __file__, "--role", "daemon", "--config", str(cfg_path)]
     if baseline:
         cmd.append("--baseline")
-    # One daemon process per shard, as `intentd run` does with service.workers > 1.
+    # One daemon process per worker, as `intentd run` does with service.workers > 1; they share
+    # the streams by membership (docs/scaling.md).
     procs = [
         subprocess.Popen(cmd, stderr=subprocess.DEVNULL, env={
-            **os.environ, "PYTHONPATH": str(ROOT), "INTENTD__SERVICE__WORKERS": str(workers),
-            "INTENTD__SERVICE__SHARD": str(k), "INTENTD__SERVICE__DAEMON_ID": f"bench-w{k}"})
+            **os.environ, "PYTHONPATH": str(ROOT), "INTENTD__SERVICE__WORKERS": "1",
+            "INTENTD__SERVICE__DAEMON_ID": f"bench-w{k}"})
         for k in range(workers)
     ]
     client = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))

@@ -29,6 +29,10 @@ def zenoh_config(bus: BusConfig) -> zenoh.Config:
     if bus.listen:
         conf.insert_json5("listen/endpoints", json.dumps(bus.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    # Liveliness of a peer that vanishes without closing its link (host lost, frozen) ends
+    # when the lease expires: 1 s instead of Zenoh's 10 s, so failover fits in ~3 s.
+    conf.insert_json5("transport/link/tx/lease", json.dumps(bus.lease_ms))
+    conf.insert_json5("transport/link/tx/keep_alive", json.dumps(bus.keep_alive))
     if json.loads(conf.get_json("connect/retry")) is None:
         conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     return conf

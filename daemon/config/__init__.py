@@ -60,10 +60,27 @@ def _apply_env(tree: dict[str, Any], environ: Mapping[str, str]) -> dict[str, An
     return tree
 
 
+# Keys that were removed, with what to do instead (refused with this message, not as "unknown key").
+REMOVED_KEYS = {
+    ("service", "shard"): "service.shard was removed: streams are no longer split by a static shard index; "
+    "every daemon and worker joins the membership and takes its share by rendezvous hashing "
+    "(docs/scaling.md, 'Migrating from service.shard'). Delete service.shard (and INTENTD__SERVICE__SHARD); "
+    "keep service.workers for processes per machine and give each machine its own service.daemon_id",
+}
+
+
+def _check_removed(tree: Mapping[str, Any]) -> None:
+    for (section, key), message in REMOVED_KEYS.items():
+        node = tree.get(section)
+        if isinstance(node, Mapping) and key in node:
+            raise ConfigError(message)
+
+
 def parse_config(tree: Mapping[str, Any] | None, environ: Mapping[str, str] | None = None) -> IntentdConfig:
     """Validate a config tree (plus environment overrides) into an :class:`IntentdConfig`."""
     data = dict(tree or {})
     data = _apply_env(data, os.environ if environ is None else environ)
+    _check_removed(data)
     try:
         return IntentdConfig.model_validate(data)
     except ValidationError as exc:

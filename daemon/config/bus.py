@@ -27,6 +27,16 @@ class BusConfig(Section):
     prefix: str = Field(
         "intentd", min_length=1, pattern=r"^[^*$?#\s]+$", description="first chunks of every key expression"
     )
+    lease_ms: int = Field(
+        1000, ge=100, le=600_000,
+        description="Zenoh link lease announced to peers (transport/link/tx/lease): a silent link is closed after "
+        "this long, so a lost host's liveliness tokens vanish (failover detection, docs/scaling.md); Zenoh's "
+        "default is 10000",
+    )
+    keep_alive: int = Field(
+        4, ge=1, le=64,
+        description="keep-alive messages per lease period (transport/link/tx/keep_alive) on an idle link",
+    )
     zenoh_config_file: str | None = Field(
         None, description="path to a full Zenoh JSON5 config (ACL, TLS); the keys above override it"
     )

@@ -27,13 +27,18 @@ class ServiceConfig(Section):
     )
     max_streams: int = Field(256, ge=1, le=65536, description="streams served at once (more are refused and counted)")
     workers: int = Field(
-        1, ge=1, le=64, description="worker processes; streams are sharded by name across them (scale with cores)"
+        1, ge=1, le=64,
+        description="worker processes on this machine; each joins the daemon membership and streams are shared "
+        "by rendezvous hashing over all daemons of all machines (docs/scaling.md)",
     )
-    shard: int = Field(0, ge=0, le=63, description="this process's shard index (set by the supervisor for workers)")
     watchdog: bool = Field(True, description="send WATCHDOG=1 to systemd when WATCHDOG_USEC is set")
     blas_threads: int = Field(1, ge=1, le=256, description="BLAS threads of the live path (1: scale with processes)")
     fast_mode: bool = Field(
         False, description="float32 kernel evaluation (documented error bound, see docs/performance.md)"
     )
-    daemon_id: str | None = Field(None, description="id of this daemon (liveliness token); default host-pid")
+    daemon_id: str | None = Field(
+        None, pattern=r"^[^/*$?#\s]+$",
+        description="id of this daemon (liveliness token <prefix>/daemon/<id>, the key of its share of streams); "
+        "default host-pid; set a stable one so that a restarted daemon takes back the same streams",
+    )
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import os
 import sys
 
 from daemon.config import ConfigError, load_config
@@ -23,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"intentd: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=cfg.service.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if cfg.service.workers > 1 and os.environ.get("INTENTD__SERVICE__SHARD") is None:
+    if cfg.service.workers > 1:  # the supervisor starts its workers with service.workers = 1
         from daemon.service.supervisor import supervise
 
         return supervise(cfg, args.config)

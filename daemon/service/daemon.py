@@ -22,7 +22,6 @@ import os
 import signal
 import socket
 import time
-import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,11 +39,14 @@ from daemon.bus import (
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
 from daemon.engine import StreamEngine
+from daemon.service.membership import Membership, watch
 from daemon.service.models import ModelRegistry
 from daemon.service.stream_session import StreamSession
 from daemon.service.systemd import Notifier
 from daemon.wire import EegChunk, StreamInfo, WireError, decode_chunk, decode_json
+from daemon.wire.daemon_status import DaemonStreams
 from daemon.wire.keys import (
+    daemon_streams_key,
     daemon_token_key,
     decision_key,
     info_key,
@@ -91,6 +93,9 @@ class IntentService:
         self.zsession: zenoh.Session | None = session
         self.daemon_id = cfg.service.daemon_id or f"{socket.gethostname()}-{os.getpid()}"
         self.models = ModelRegistry(cfg.service, self.base_dir)
+        self.membership = Membership(self.daemon_id, cfg.bus.prefix)
+        self.handed_over = 0  # streams closed because another daemon now owns them
+        self._streams_pub: zenoh.Publisher | None = None
         self.streams: dict[str, StreamSlot] = {}
         self.unroutable = 0  # payloads on keys that name no valid stream, or over max_streams
         self.reloads = {"ok": 0, "refused": 0}
@@ -120,11 +125,15 @@ class IntentService:
         if self.zsession is None:
             self.zsession = open_session(self.cfg.bus)
         z = self.zsession
-        subs = [
+        token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
+        # Membership first: the daemons already running are known before any stream is taken,
+        # so a joiner takes only its share (docs/scaling.md).
+        subs = [await watch(z, self.membership, self._loop, self._rebalance)]
+        self._streams_pub = z.declare_publisher(daemon_streams_key(prefix, self.daemon_id), encoding=JSON)
+        subs += [
             declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg, self.backlog),
             declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
         ]
-        token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Ask every source that is already running for its description (late join).
         query_to_loop(z, f"{prefix}/*/info", self._loop, self._on_info)
         tasks = [
@@ -147,6 +156,8 @@ class IntentService:
                     await t
             for s in subs:
                 s.undeclare()
+            if self._streams_pub is not None:
+                self._streams_pub.undeclare()
             token.undeclare()
             for name in list(self.streams):
                 self._close_stream(name)
@@ -162,9 +173,20 @@ class IntentService:
 
     # -- inputs (on the loop) -----------------------------------------------------------------
     def serves(self, stream: str) -> bool:
-        """Whether this process's shard serves ``stream`` (all of them with one worker)."""
-        svc = self.cfg.service
-        return svc.workers == 1 or zlib.crc32(stream.encode()) % svc.workers == svc.shard
+        """Whether ``stream`` is ours: rendezvous hashing over the live daemons we see."""
+        return self.membership.serves(stream)
+
+    def _rebalance(self) -> None:
+        """The membership changed: stop serving, at once, every stream another daemon now owns.
+
+        Streams we gain open on their next chunk (:meth:`_slot`): a fresh window, the
+        description asked from the source, ``warmup`` decisions until the window is full.
+        """
+        for name in list(self.streams):
+            if not self.serves(name):
+                self.handed_over += 1
+                log.info("stream %s handed over to %s", name, self.membership.owner(name))
+                self._close_stream(name)
 
     def _slot(self, stream: str) -> StreamSlot | None:
         slot = self.streams.get(stream)
@@ -312,6 +334,11 @@ class IntentService:
             await asyncio.sleep(period)
             self.publish_status()
 
+    def daemon_status(self, t: float) -> DaemonStreams:
+        """This daemon's view: the members it sees and the streams it serves."""
+        return DaemonStreams(daemon=self.daemon_id, members=sorted(self.membership.members),
+                             streams=sorted(self.streams), t=t)
+
     def publish_status(self) -> None:
         now = time.time()
         svc = self.cfg.service
@@ -335,6 +362,8 @@ class IntentService:
                     self._close_stream(name)
                     continue
             self._put(slot.status_pub, sess.status(now).encode())
+        if self._streams_pub is not None:
+            self._put(self._streams_pub, self.daemon_status(now).encode())
 
     async def _watchdog_loop(self) -> None:
         assert self.notifier.watchdog_interval is not None

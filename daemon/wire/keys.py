@@ -40,6 +40,18 @@ def daemon_token_key(prefix: str, daemon_id: str) -> str:
     return f"{prefix}/daemon/{daemon_id}"
 
 
+def daemon_streams_key(prefix: str, daemon_id: str) -> str:
+    """A daemon's status: the streams it serves (a put, not a liveliness token)."""
+    return f"{prefix}/daemon/{daemon_id}/streams"
+
+
+def daemon_of(key: str, prefix: str) -> str | None:
+    """The ``<id>`` of a liveliness token key ``<prefix>/daemon/<id>``, or None."""
+    head = f"{prefix}/daemon/"
+    rest = key[len(head):] if key.startswith(head) else ""
+    return rest if rest and valid_stream_name(rest) else None
+
+
 def robot_state_key(prefix: str) -> str:
     return f"{prefix}/robot/state"
 
