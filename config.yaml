@@ -115,6 +115,8 @@ service:  # daemon behaviour
   # log level (one of debug / info / warning / error)
   log_level: "info"
 robot:  # robot adapter
+  # follow the decisions of this stream only (<prefix>/<stream>/decision); null: of every stream (str | None)
+  stream: null
   # stop smoothly when no decision for this long (float; > 0, <= 60)
   stale_after_s: 0.5
   # refuse a decision whose t_published is older than this (wall clock) (float; > 0, <= 60)

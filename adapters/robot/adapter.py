@@ -26,7 +26,7 @@ from adapters.robot.render import FrameRecorder
 from adapters.robot.sim import RobotSim
 from daemon.bus import Received, declare_loop_liveliness_subscriber, declare_loop_subscriber
 from daemon.config import IntentdConfig
-from daemon.wire.keys import robot_estop_key, robot_state_key
+from daemon.wire.keys import decision_key, robot_estop_key, robot_state_key
 
 log = logging.getLogger("intentd.robot.adapter")
 
@@ -95,7 +95,8 @@ class RobotAdapter:
         publisher = None
         if self.session is not None:
             p = self.prefix
-            declared.append(declare_loop_subscriber(self.session, f"{p}/*/decision", loop, self._guard(self._on_decision)))
+            decisions = decision_key(p, self.config.robot.stream or "*")
+            declared.append(declare_loop_subscriber(self.session, decisions, loop, self._guard(self._on_decision)))
             declared.append(declare_loop_subscriber(self.session, robot_estop_key(p), loop, self._guard(self._on_estop)))
             declared.append(
                 declare_loop_liveliness_subscriber(self.session, f"{p}/daemon/*", loop, self._guard(self._on_liveliness))

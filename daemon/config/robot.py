@@ -26,6 +26,10 @@ XYZ = tuple[Coord, Coord, Coord]
 
 
 class RobotConfig(Section):
+    stream: str | None = Field(
+        None, pattern=r"^[^/*$?#\s]+$",
+        description="follow the decisions of this stream only (<prefix>/<stream>/decision); null: of every stream",
+    )
     # --- safety -------------------------------------------------------------------------
     stale_after_s: float = Field(0.5, gt=0, le=60, description="stop smoothly when no decision for this long")
     max_decision_age_s: float = Field(

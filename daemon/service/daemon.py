@@ -125,15 +125,17 @@ class IntentService:
         if self.zsession is None:
             self.zsession = open_session(self.cfg.bus)
         z = self.zsession
-        token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Membership first: the daemons already running are known before any stream is taken,
-        # so a joiner takes only its share (docs/scaling.md).
+        # so a joiner takes only its share. The token comes last (make before break): the
+        # joiner is already subscribed when the others see it and hand its streams over
+        # (docs/scaling.md).
         subs = [await watch(z, self.membership, self._loop, self._rebalance)]
         self._streams_pub = z.declare_publisher(daemon_streams_key(prefix, self.daemon_id), encoding=JSON)
         subs += [
             declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg, self.backlog),
             declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
         ]
+        token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Ask every source that is already running for its description (late join).
         query_to_loop(z, f"{prefix}/*/info", self._loop, self._on_info)
         tasks = [
