@@ -45,7 +45,7 @@ from daemon.config import BusConfig, IntentdConfig, RobotConfig  # noqa: E402
 from daemon.model import save_model  # noqa: E402
 from daemon.service.assignment import assign, shares  # noqa: E402
 from tests.hardening_fixtures import start_router, stop_router  # noqa: E402
-from tests.robot_fixtures import free_port, stop_time  # noqa: E402
+from tests.robot_fixtures import free_port  # noqa: E402
 from tests.tiny_model import synthetic, tiny_model  # noqa: E402
 
 SFREQ = 160.0
@@ -81,6 +81,7 @@ class Bench:
         self.published: list[tuple[float, str, int]] = []  # (t_put, stream, seq of the chunk's last sample)
         self.status: dict[str, dict] = {}  # daemon -> last DaemonStreams
         self.tokens: set[str] = set()
+        self.publisher_lag_s = 0.0  # how far the real-time publishing loop fell behind, at most
 
     def start_daemon(self, daemon_id: str) -> None:
         env = {**os.environ, "PYTHONPATH": str(ROOT), "INTENTD__SERVICE__DAEMON_ID": daemon_id,
@@ -110,7 +111,9 @@ class Bench:
                     pub.publish(x[i : i + CHUNK], 1000.0 + seq / SFREQ)
                     self.published.append((time.time(), name, seq + CHUNK - 1))
                 k += 1
-                await asyncio.sleep(max(0.0, start + k * CHUNK / SFREQ - time.monotonic()))
+                delay = start + k * CHUNK / SFREQ - time.monotonic()
+                self.publisher_lag_s = max(self.publisher_lag_s, -delay)
+                await asyncio.sleep(max(0.0, delay))
         finally:
             for pub in pubs:
                 pub.close()
@@ -248,12 +251,11 @@ class Bench:
                 tl = sim.telemetry.arrays()
                 i_halt = i_kill + next(i for i, h in enumerate(tl["halt"][i_kill:]) if h is not None)
                 i_free = i_halt + next(i for i, h in enumerate(tl["halt"][i_halt:]) if h is None)
-                held = slice(0, i_free)
                 out["robot"] = {
                     "stream": rstream, "halt_reason": halt_reason,
                     "kill_to_halt_sim_s": round(float(tl["t"][i_halt] - tl["t"][i_kill]), 3),
-                    "halt_to_reference_at_rest_s": round(stop_time(tl["t"][held], tl["qd_ref"][held], i_halt, 1e-6), 3),
-                    "halt_to_arm_at_rest_s": round(stop_time(tl["t"][held], tl["qd"][held], i_halt, 1e-2), 3),
+                    "held_sim_s": round(float(tl["t"][i_free] - tl["t"][i_halt]), 3),
+                    **hold_figures(tl, i_halt, i_free),
                     "accepts_survivor_after_s": round(t_acc, 3),
                     "following": sim.safety.daemon,
                     "moving_again_after_kill_s": resumed,
@@ -280,6 +282,7 @@ class Bench:
             out["duplicate_decisions"] += self.duplicates(t3 - 2.0, t3)
             out["daemons_alive_at_end"] = sum(p.poll() is None for p in self.procs.values())
             out["join_start_s"] = round(t_tok - t_join, 3)
+            out["publisher_max_lag_s"] = round(self.publisher_lag_s, 3)  # > 0: data came faster than real time
         finally:
             stop_pub.set()
             stop_robot.set()
@@ -300,6 +303,26 @@ class Bench:
             robot_z.close()
             client.close()
         return out
+
+
+def hold_figures(tl: dict, i_halt: int, i_free: int) -> dict:
+    """The arm during the hold [i_halt, i_free): time until it is at rest (|qd| < 1e-2 rad/s and
+    the reference at 1e-6) or, if a survivor's decision ended the hold first, the hold's length;
+    and the reference speed at the end of the hold relative to the halt (jerk-limited braking:
+    it may rise for a few ticks before it falls)."""
+    t = tl["t"]
+
+    def rest(qd: np.ndarray, eps: float) -> float:
+        moving = np.max(np.abs(qd[i_halt:i_free]), axis=1) >= eps
+        if not moving.any():
+            return 0.0
+        last = int(np.nonzero(moving)[0][-1])
+        return float(t[min(i_halt + last + 1, i_free)] - t[i_halt])
+
+    speed = np.max(np.abs(tl["qd_ref"][i_halt:i_free]), axis=1)
+    return {"reference_at_rest_or_taken_over_s": round(rest(tl["qd_ref"], 1e-6), 3),
+            "arm_at_rest_or_taken_over_s": round(rest(tl["qd"], 1e-2), 3),
+            "speed_end_of_hold_over_halt": round(float(speed[-1] / max(speed[0], 1e-12)), 3)}
 
 
 def moving(adapter: RobotAdapter, eps: float = 0.05) -> bool:

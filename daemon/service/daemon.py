@@ -58,6 +58,9 @@ log = logging.getLogger("intentd.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_PENDING_BYTES = 64 << 20  # per stream, besides service.queue_chunks
 BACKLOG_PER_QUEUE = 4  # samples in flight to the loop: this many times service.queue_chunks
+# A stream's chunks wait (queued, bounded) this long for the description asked from its source
+# (a stream handed over to us, a late join) before they are refused as no_description.
+DESCRIPTION_WAIT_S = 1.0
 
 
 @dataclass
@@ -243,6 +246,7 @@ class IntentService:
             if model is not None:
                 sess.set_model(model)
         sess.on_info(info)
+        self._wake.set()  # chunks held for this description
 
     def _on_eeg(self, item: Received) -> None:
         stream = stream_of(item.key, self.cfg.bus.prefix)
@@ -285,13 +289,17 @@ class IntentService:
             while busy:
                 busy = False
                 for name, slot in list(self.streams.items()):
-                    if not slot.pending:
+                    if not slot.pending or self._awaiting_description(slot):
                         continue
                     busy = True
                     chunk, received = slot.pending.popleft()
                     slot.pending_bytes -= chunk.data.nbytes
                     self._process(name, slot, chunk, received)
                     await asyncio.sleep(0)
+
+    @staticmethod
+    def _awaiting_description(slot: StreamSlot) -> bool:
+        return slot.session.info is None and time.monotonic() - slot.last_query < DESCRIPTION_WAIT_S
 
     def _process(self, name: str, slot: StreamSlot, chunk: EegChunk, received: float) -> None:
         sess = slot.session
@@ -335,6 +343,7 @@ class IntentService:
         while True:
             await asyncio.sleep(period)
             self.publish_status()
+            self._wake.set()  # chunks that waited DESCRIPTION_WAIT_S in vain are refused now
 
     def daemon_status(self, t: float) -> DaemonStreams:
         """This daemon's view: the members it sees and the streams it serves."""
