@@ -10,7 +10,8 @@ time (4 channels, 160 Hz, chunks of 16: a decision per chunk), receives every de
 stream of the daemon that is killed. Phases:
 
 1. settle: every stream decided by exactly one daemon; a 4 s window counts duplicates;
-2. failover: SIGKILL the daemon whose share is closest to the fair share while the robot fetches;
+2. failover: SIGKILL (``--fault freeze``: SIGSTOP, a lost host) the daemon whose share is closest to
+   the fair share while the robot fetches;
    each moved stream's time to its first decision from a survivor (``warmup``) and to its first
    full-window one (``failover_s``); decisions missing on the other streams; the robot's halt;
 3. rejoin: the same id restarts; the streams that move back, decision gaps, chunks left undecided.
@@ -25,6 +26,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -176,7 +178,7 @@ class Bench:
         stop_pub = asyncio.Event()
         stop_robot = asyncio.Event()
         publisher = robot_task = adapter = None
-        out: dict = {"daemons": self.args.daemons, "streams": self.args.streams, "channels": len(CHANNELS),
+        out: dict = {"fault": self.args.fault, "daemons": self.args.daemons, "streams": self.args.streams, "channels": len(CHANNELS),
                      "sfreq": SFREQ, "chunk": CHUNK, "ids": self.ids}
         try:
             for i in self.ids:
@@ -216,9 +218,14 @@ class Bench:
                 await self.wait(lambda: bool(sim.fetches) and moving(adapter), 60, "the robot to fetch")
                 i_kill = len(sim.telemetry.t)
             t_kill = time.time()
-            self.procs[victim].kill()
-            self.procs[victim].wait()
-            log(f"killed {victim} serving {len(moved)} streams")
+            if self.args.fault == "freeze":
+                # SIGSTOP: the process and its links stay, nothing is sent: a lost host, as the others
+                # see it. Its token goes when the lease (bus.lease_ms) expires.
+                os.kill(self.procs[victim].pid, signal.SIGSTOP)
+            else:
+                self.procs[victim].kill()
+                self.procs[victim].wait()
+            log(f"{self.args.fault} {victim} serving {len(moved)} streams")
             if adapter is not None:
                 await self.wait(lambda: sim.halt is not None, 5, "the robot to halt")
                 halt_reason = sim.halt
@@ -227,6 +234,9 @@ class Bench:
                                         "the robot to accept a survivor's decisions")
             await asyncio.sleep(max(0.0, t_kill + self.args.after_s - time.time()))
             t2 = time.time()
+            if self.args.fault == "freeze":
+                self.procs[victim].kill()
+                self.procs[victim].wait()
             first_any, first_full = {}, {}
             for t, s, daemon, _, reason in self.window(t_kill, t2):
                 if s in moved and daemon != victim:
@@ -344,6 +354,8 @@ def main() -> int:
     ap.add_argument("--streams", type=int, default=24)
     ap.add_argument("--after-s", type=float, default=6.0, help="observation time after the kill and the rejoin")
     ap.add_argument("--no-robot", action="store_true", help="skip the robot adapter (faster)")
+    ap.add_argument("--fault", choices=["kill", "freeze"], default="kill",
+                    help="SIGKILL the daemon (process lost) or SIGSTOP it (host lost: detected by the lease)")
     ap.add_argument("--verbose", action="store_true", help="show the daemons' logs")
     args = ap.parse_args()
     port = free_port()
