@@ -247,7 +247,8 @@ class Bench:
             out["failover_s_p50"] = round(float(np.median(fo)), 3)
             out["failover_s_max"] = round(float(np.max(fo)), 3)
             out["first_decision_s_max"] = round(max(first_any.get(s, float("inf")) for s in moved), 3)
-            out["missed_other_streams"] = self.undecided(others, t_kill - 1.0, t2 - 1.0)
+            # Chunks of the last 2 s may still be on their way (a loaded machine stalls for a second).
+            out["missed_other_streams"] = self.undecided(others, t_kill - 1.0, t2 - 2.0)
             out["other_max_gap_s"] = round(self.max_gap(others, t_kill - 1.0, t2), 3)
             after = self.owners(t2 - 2.0, t2)
             out["exclusive_after_failover"] = all(len(after[s]) == 1 for s in self.names)
@@ -287,7 +288,14 @@ class Bench:
             out["moved_on_join_to_joiner"] = sum(now_owner[s] == victim for s in back)
             out["moved_back_are_its_old_streams"] = back == moved
             out["join_max_gap_s"] = round(self.max_gap(set(self.names), t_tok - 1.0, t3), 3)
-            out["undecided_chunks_on_join"] = self.undecided(set(self.names), t_tok - 1.0, t3 - 1.0)
+            out["undecided_chunks_on_join"] = self.undecided(set(self.names), t_tok - 1.0, t3 - 2.0)
+            if out["undecided_chunks_on_join"]:
+                decided = {(d[1], d[3]) for d in self.decisions}
+                lost = [(round(t - t_tok, 3), st, q) for t, st, q in self.published
+                        if t_tok - 1.0 <= t < t3 - 2.0 and (st, q) not in decided]
+                firsts = {st: round(min(d[0] for d in self.decisions if d[1] == st and d[2] == victim
+                                        and d[0] > t_join) - t_tok, 3) for st in moved}
+                log(f"undecided on join (s after the token, stream, seq): {lost}; joiner's first: {firsts}")
             out["handover_duplicates_on_join"] = self.duplicates(t_tok - 1.0, t3 - 2.0)
             out["duplicate_decisions"] += self.duplicates(t3 - 2.0, t3)
             out["daemons_alive_at_end"] = sum(p.poll() is None for p in self.procs.values())

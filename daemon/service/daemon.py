@@ -75,6 +75,7 @@ class StreamSlot:
     high_water: int = 0  # longest the queue has been
     last_query: float = 0.0
     stale_since: float | None = None
+    handing_over: bool = False  # another daemon owns it now: no new chunks, the queued ones are decided
 
 
 class IntentService:
@@ -182,21 +183,28 @@ class IntentService:
         return self.membership.serves(stream)
 
     def _rebalance(self) -> None:
-        """The membership changed: stop serving, at once, every stream another daemon now owns.
+        """The membership changed: stop taking chunks, at once, of every stream another daemon
+        now owns; decide the chunks already queued (the new owner subscribed after some of them
+        were sent, docs/scaling.md), then close the stream.
 
         Streams we gain open on their next chunk (:meth:`_slot`): a fresh window, the
         description asked from the source, ``warmup`` decisions until the window is full.
         """
-        for name in list(self.streams):
-            if not self.serves(name):
+        for name, slot in list(self.streams.items()):
+            if self.serves(name):
+                slot.handing_over = False  # it came back before the queue ran dry: keep the window
+                continue
+            if not slot.handing_over:
                 self.handed_over += 1
                 log.info("stream %s handed over to %s", name, self.membership.owner(name))
+            slot.handing_over = True
+            if not slot.pending:
                 self._close_stream(name)
 
     def _slot(self, stream: str) -> StreamSlot | None:
         slot = self.streams.get(stream)
         if slot is not None:
-            return slot
+            return None if slot.handing_over else slot
         if not self.serves(stream):
             return None
         if len(self.streams) >= self.cfg.service.max_streams:
@@ -295,6 +303,8 @@ class IntentService:
                     chunk, received = slot.pending.popleft()
                     slot.pending_bytes -= chunk.data.nbytes
                     self._process(name, slot, chunk, received)
+                    if slot.handing_over and not slot.pending:
+                        self._close_stream(name)
                     await asyncio.sleep(0)
 
     @staticmethod
@@ -348,7 +358,7 @@ class IntentService:
     def daemon_status(self, t: float) -> DaemonStreams:
         """This daemon's view: the members it sees and the streams it serves."""
         return DaemonStreams(daemon=self.daemon_id, members=sorted(self.membership.members),
-                             streams=sorted(self.streams), t=t)
+                             streams=sorted(n for n, s in self.streams.items() if not s.handing_over), t=t)
 
     def publish_status(self) -> None:
         now = time.time()
