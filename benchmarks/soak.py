@@ -219,7 +219,11 @@ def main() -> int:
             threading.Thread(target=shutil.copyfileobj, args=(router.stderr, sys.stderr), daemon=True).start()
             cfg = {"bus": {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False},
                    "service": {"model_dir": str(tmpd), "default_model": str(model_path.resolve()),
-                               "workers": args.workers, "log_level": "warning"}}
+                               "workers": args.workers, "log_level": "warning",
+                               # A fixed id, so that the workers (soak-w0, -w1, ...) split the streams
+                               # the same way in every run: 2/2 of 4 streams, 2/6 of 8
+                               # (rendezvous hashing, docs/scaling.md).
+                               "daemon_id": "soak"}}
             (tmpd / "config.yaml").write_text(yaml.safe_dump(cfg))
             daemon = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", str(tmpd / "config.yaml")],
                                       cwd=ROOT, env=env)
