@@ -86,3 +86,16 @@ def test_old_shard_setting_is_refused_with_the_migration():
 def test_daemon_id_is_one_key_chunk():
     with pytest.raises(ConfigError, match="service.daemon_id"):
         parse_config({"service": {"daemon_id": "a/b"}}, {})
+
+
+def test_lease_and_keep_alive_reach_the_zenoh_config():
+    """Failover detection of a lost host is one lease: the bus settings must reach Zenoh."""
+    import json
+
+    from daemon.bus import zenoh_config
+    from daemon.config import BusConfig
+
+    conf = zenoh_config(BusConfig(lease_ms=1500, keep_alive=3))
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 1500
+    assert json.loads(conf.get_json("transport/link/tx/keep_alive")) == 3
+    assert json.loads(zenoh_config(BusConfig()).get_json("transport/link/tx/lease")) == 1000
