@@ -11,6 +11,10 @@ dropped and counted on the status topic), and after a silence longer than
 ``service.stale_after_s`` the window refills before the next prediction, so no decision mixes
 in data from before an outage.
 A publish that fails (bus down) is counted and never stops the loop; Zenoh reconnects by itself.
+
+Scale-out (docs/scaling.md): the daemons that see each other's liveliness tokens share the
+streams by rendezvous hashing (:mod:`daemon.service.membership`); a membership change hands
+streams over, and ``<prefix>/daemon/<id>/streams`` says which streams this daemon serves.
 """
 
 from __future__ import annotations
