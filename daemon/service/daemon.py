@@ -11,6 +11,10 @@ dropped and counted on the status topic), and after a silence longer than
 ``service.stale_after_s`` the window refills before the next prediction, so no decision mixes
 in data from before an outage.
 A publish that fails (bus down) is counted and never stops the loop; Zenoh reconnects by itself.
+
+Scale-out (docs/scaling.md): the daemons that see each other's liveliness tokens share the
+streams by rendezvous hashing (:mod:`daemon.service.membership`); a membership change hands
+streams over, and ``<prefix>/daemon/<id>/streams`` says which streams this daemon serves.
 """
 
 from __future__ import annotations
@@ -22,7 +26,6 @@ import os
 import signal
 import socket
 import time
-import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,11 +43,14 @@ from daemon.bus import (
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
 from daemon.engine import StreamEngine
+from daemon.service.membership import Membership, watch
 from daemon.service.models import ModelRegistry
 from daemon.service.stream_session import StreamSession
 from daemon.service.systemd import Notifier
 from daemon.wire import EegChunk, StreamInfo, WireError, decode_chunk, decode_json
+from daemon.wire.daemon_status import DaemonStreams
 from daemon.wire.keys import (
+    daemon_streams_key,
     daemon_token_key,
     decision_key,
     info_key,
@@ -56,6 +62,9 @@ log = logging.getLogger("intentd.service")
 JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_PENDING_BYTES = 64 << 20  # per stream, besides service.queue_chunks
 BACKLOG_PER_QUEUE = 4  # samples in flight to the loop: this many times service.queue_chunks
+# A stream's chunks wait (queued, bounded) this long for the description asked from its source
+# (a stream handed over to us, a late join) before they are refused as no_description.
+DESCRIPTION_WAIT_S = 1.0
 
 
 @dataclass
@@ -70,6 +79,7 @@ class StreamSlot:
     high_water: int = 0  # longest the queue has been
     last_query: float = 0.0
     stale_since: float | None = None
+    handing_over: bool = False  # another daemon owns it now: no new chunks, the queued ones are decided
 
 
 class IntentService:
@@ -91,6 +101,9 @@ class IntentService:
         self.zsession: zenoh.Session | None = session
         self.daemon_id = cfg.service.daemon_id or f"{socket.gethostname()}-{os.getpid()}"
         self.models = ModelRegistry(cfg.service, self.base_dir)
+        self.membership = Membership(self.daemon_id, cfg.bus.prefix)
+        self.handed_over = 0  # streams closed because another daemon now owns them
+        self._streams_pub: zenoh.Publisher | None = None
         self.streams: dict[str, StreamSlot] = {}
         self.unroutable = 0  # payloads on keys that name no valid stream, or over max_streams
         self.reloads = {"ok": 0, "refused": 0}
@@ -120,7 +133,13 @@ class IntentService:
         if self.zsession is None:
             self.zsession = open_session(self.cfg.bus)
         z = self.zsession
-        subs = [
+        # Membership first: the daemons already running are known before any stream is taken,
+        # so a joiner takes only its share. The token comes last (make before break): the
+        # joiner is already subscribed when the others see it and hand its streams over
+        # (docs/scaling.md).
+        subs = [await watch(z, self.membership, self._loop, self._rebalance)]
+        self._streams_pub = z.declare_publisher(daemon_streams_key(prefix, self.daemon_id), encoding=JSON)
+        subs += [
             declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg, self.backlog),
             declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
         ]
@@ -147,6 +166,8 @@ class IntentService:
                     await t
             for s in subs:
                 s.undeclare()
+            if self._streams_pub is not None:
+                self._streams_pub.undeclare()
             token.undeclare()
             for name in list(self.streams):
                 self._close_stream(name)
@@ -162,14 +183,32 @@ class IntentService:
 
     # -- inputs (on the loop) -----------------------------------------------------------------
     def serves(self, stream: str) -> bool:
-        """Whether this process's shard serves ``stream`` (all of them with one worker)."""
-        svc = self.cfg.service
-        return svc.workers == 1 or zlib.crc32(stream.encode()) % svc.workers == svc.shard
+        """Whether ``stream`` is ours: rendezvous hashing over the live daemons we see."""
+        return self.membership.serves(stream)
+
+    def _rebalance(self) -> None:
+        """The membership changed: stop taking chunks, at once, of every stream another daemon
+        now owns; decide the chunks already queued (the new owner subscribed after some of them
+        were sent, docs/scaling.md), then close the stream.
+
+        Streams we gain open on their next chunk (:meth:`_slot`): a fresh window, the
+        description asked from the source, ``warmup`` decisions until the window is full.
+        """
+        for name, slot in list(self.streams.items()):
+            if self.serves(name):
+                slot.handing_over = False  # it came back before the queue ran dry: keep the window
+                continue
+            if not slot.handing_over:
+                self.handed_over += 1
+                log.info("stream %s handed over to %s", name, self.membership.owner(name))
+            slot.handing_over = True
+            if not slot.pending:
+                self._close_stream(name)
 
     def _slot(self, stream: str) -> StreamSlot | None:
         slot = self.streams.get(stream)
         if slot is not None:
-            return slot
+            return None if slot.handing_over else slot
         if not self.serves(stream):
             return None
         if len(self.streams) >= self.cfg.service.max_streams:
@@ -219,6 +258,7 @@ class IntentService:
             if model is not None:
                 sess.set_model(model)
         sess.on_info(info)
+        self._wake.set()  # chunks held for this description
 
     def _on_eeg(self, item: Received) -> None:
         stream = stream_of(item.key, self.cfg.bus.prefix)
@@ -261,13 +301,19 @@ class IntentService:
             while busy:
                 busy = False
                 for name, slot in list(self.streams.items()):
-                    if not slot.pending:
+                    if not slot.pending or self._awaiting_description(slot):
                         continue
                     busy = True
                     chunk, received = slot.pending.popleft()
                     slot.pending_bytes -= chunk.data.nbytes
                     self._process(name, slot, chunk, received)
+                    if slot.handing_over and not slot.pending:
+                        self._close_stream(name)
                     await asyncio.sleep(0)
+
+    @staticmethod
+    def _awaiting_description(slot: StreamSlot) -> bool:
+        return slot.session.info is None and time.monotonic() - slot.last_query < DESCRIPTION_WAIT_S
 
     def _process(self, name: str, slot: StreamSlot, chunk: EegChunk, received: float) -> None:
         sess = slot.session
@@ -311,6 +357,12 @@ class IntentService:
         while True:
             await asyncio.sleep(period)
             self.publish_status()
+            self._wake.set()  # chunks that waited DESCRIPTION_WAIT_S in vain are refused now
+
+    def daemon_status(self, t: float) -> DaemonStreams:
+        """This daemon's view: the members it sees and the streams it serves."""
+        return DaemonStreams(daemon=self.daemon_id, members=sorted(self.membership.members),
+                             streams=sorted(n for n, s in self.streams.items() if not s.handing_over), t=t)
 
     def publish_status(self) -> None:
         now = time.time()
@@ -335,6 +387,8 @@ class IntentService:
                     self._close_stream(name)
                     continue
             self._put(slot.status_pub, sess.status(now).encode())
+        if self._streams_pub is not None:
+            self._put(self._streams_pub, self.daemon_status(now).encode())
 
     async def _watchdog_loop(self) -> None:
         assert self.notifier.watchdog_interval is not None
