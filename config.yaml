@@ -63,6 +63,24 @@ engine:  # signal path and classifier
     majority: 0.5
     # publish a decision every N chunks (int; >= 1, <= 1000)
     publish_every: 1
+    # directives from: evidence accumulation, the study's threshold + queue + majority, or auto (evidence for a model with a rest stage, study for a binary model); see docs/decision.md (one of auto / evidence / study)
+    policy: "auto"
+    # self_paced: a directive per commit; cued: exactly one directive per cue marker (one of self_paced / cued)
+    mode: "self_paced"
+    # evidence policy: time constant of the leaky evidence (s) (float; > 0, <= 60)
+    tau_s: 0.5
+    # evidence policy: rejection level (log-odds); below it a side re-arms and its rise ends (float; >= -10, <= 10)
+    reject: 0.0
+    # evidence policy: commit level (log-odds) (float; >= -10, <= 10)
+    commit: 1.0
+    # evidence policy: evidence must hold the commit level this long (s) (float; >= 0, <= 10)
+    dwell_s: 0.25
+    # evidence policy: no commit this long after a commit (s) (float; >= 0, <= 600)
+    refractory_s: 3.0
+    # cued mode: span after each cue (s) whose evidence answers it (tuple[float, float])
+    cue_span_s: [0.5, 2.0]
+    # cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this (float; >= 0, <= 10)
+    cue_reject: 0.0
   artifact:  # online artifact rejection (potato)
     # online Riemannian potato: abstain (reason artifact) on windows far from the clean centre (bool)
     enabled: false

@@ -17,7 +17,7 @@ from daemon.adaptation import OnlinePotato, Recentering, project
 from daemon.classifier import make_evaluator
 from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
-from daemon.decision import DecisionOutput, DecisionStage
+from daemon.decision import DecisionOutput, DecisionPolicy, Directive, Reason
 from daemon.dsp import SignalChain
 from daemon.features import SlidingCovariance, TangentSpace, regularize, upper
 from daemon.model import Model
@@ -100,11 +100,19 @@ def features(covs: np.ndarray, kind: str, tangent: TangentSpace | None) -> tuple
 
 @dataclass
 class ChunkResult:
-    """Per model-rate sample of one chunk: probabilities (NaN when abstaining) and decisions."""
+    """Per model-rate sample of one chunk: probabilities (NaN when abstaining) and decisions.
+
+    ``proba`` is [p_left, p_right] given an intention; ``p_rest`` p(rest) for a model with a rest
+    stage (None without one); ``t`` the time of each output's newest input sample (the chunk's
+    ``t0`` clock, or input samples / fs_in offline); ``directives`` the commits of this chunk.
+    """
 
     proba: np.ndarray  # (m, 2)
     decisions: list[DecisionOutput]
     index: np.ndarray  # (m,) input-sample position (within the chunk) of the newest input used
+    directives: list[Directive] = field(default_factory=list)
+    t: np.ndarray | None = None  # (m,)
+    p_rest: np.ndarray | None = None  # (m,)
 
     @property
     def n(self) -> int:
@@ -199,9 +207,11 @@ class StreamEngine:
         self.chain = make_chain(self.engine, n, fs_in)
         self.cov = make_covariance(self.engine, n)
         self.tangent = TangentSpace(model.reference) if self.engine.features.kind == "tangent" else None
-        d = decision or self.engine.decision
-        self.stage = DecisionStage(d.threshold, d.queue, d.majority)
+        self.n_outputs = int(getattr(self.evaluator, "n_outputs", 2))  # 3: [p_left, p_right, p_rest]
+        self.has_rest = self.n_outputs == 3
+        self.policy = DecisionPolicy(decision or self.engine.decision, self.engine.dsp.sfreq, self.has_rest)
         self.counters = EngineCounters()
+        self.samples_in = 0  # input samples seen (the offline clock when process() gets no t0)
 
     @property
     def cov(self) -> SlidingCovariance:
@@ -221,18 +231,31 @@ class StreamEngine:
         """Start over (after a gap): the window refills before predictions resume."""
         self.chain.reset()
         self.cov.reset()
-        self.stage.reset()
+        self.policy.reset()
+
+    @property
+    def stage(self):
+        """The study's threshold/queue/majority stage (kept for readers of its votes)."""
+        return self.policy.stage
 
     def replace_decision(self, decision: DecisionConfig) -> None:
-        """New threshold/queue (config reload) without losing the signal state."""
-        self.stage = DecisionStage(decision.threshold, decision.queue, decision.majority)
+        """New decision settings (config reload) without losing the signal state."""
+        self.policy = DecisionPolicy(decision, self.engine.dsp.sfreq, self.has_rest)
+
+    def cue(self, label: str, t: float) -> bool:
+        """Cued mode: a cue marker at source time ``t`` (see :class:`~daemon.decision.DecisionPolicy`).
+
+        Returns whether it counts as a cue (``go``/``left``/``right`` in cued mode); its directive
+        comes out of the :meth:`process` call that passes the end of its span.
+        """
+        return self.policy.cue(label, t)
 
     def predict_covs(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(K, n, n) window covariances -> (K, 2) proba, valid mask, flat mask.
 
         Flat channels are judged before regularisation (the ridge would hide a dead electrode).
         """
-        proba = np.full((len(raw), 2), np.nan)
+        proba = np.full((len(raw), self.n_outputs), np.nan)
         flat = degenerate(raw)
         covs = regularized(raw, self.engine)
         ok = ~flat
@@ -253,79 +276,93 @@ class StreamEngine:
         good[sel] = True
         return proba, good, flat
 
-    def process(self, x: np.ndarray) -> ChunkResult:
+    def process(self, x: np.ndarray, t0: float | None = None) -> ChunkResult:
+        """Samples (B, n) at ``fs_in`` -> one prediction and decision per output sample.
+
+        ``t0`` is the source time of the chunk's first sample (None: input samples / fs_in).
+        """
         x = np.asarray(x, dtype=np.float64)
-        probas, decisions, index = [], [], []
+        base = t0 if t0 is not None else self.samples_in / self.fs_in
+        self.samples_in += len(x)
+        probas, reasons, index, resets = [], [], [], []
+        m = 0
         for a, b, finite in finite_runs(x):
             if not finite:
                 self.counters.nonfinite_samples += b - a
-                self.reset()
+                self.chain.reset()
+                self.cov.reset()
+                resets.append(m)  # the decision state restarts at this output
                 continue
             y = self.chain.process(x[a:b])
             if len(y) == 0:
                 continue
             covs, complete = self.cov.update(y)
             if self.live is not None:
-                decisions.extend(self._process_live(covs, complete, probas))
-                index.append(np.arange(a, b) if self.chain.resampler.passthrough else np.full(len(y), b - 1))
-                continue
-            proba = np.full((len(y), 2), np.nan)
-            good = np.zeros(len(y), dtype=bool)
-            flat = np.zeros(len(y), dtype=bool)
-            if complete.any():
-                p, g, fl = self.predict_covs(covs[complete])
-                proba[complete], good[complete], flat[complete] = p, g, fl
-            self.counters.flat_windows += int(flat.sum())
-            self.counters.not_spd_windows += int((complete & ~good & ~flat).sum())
-            for i in range(len(y)):
-                if not complete[i]:
-                    out = self.stage.step(None, "warmup")
-                elif not good[i]:
-                    out = self.stage.step(None, "invalid_window")
-                else:
-                    out = self.stage.step(proba[i])
-                    self.counters.predictions += 1
-                if out.reason in ("warmup", "invalid_window"):
-                    self.counters.abstain(out.reason)
-                decisions.append(out)
-            probas.append(proba)
+                self._process_live(covs, complete, probas, reasons)
+            else:
+                proba, why = self._predict(covs, complete)
+                probas.append(proba)
+                reasons.extend(why)
             # Newest input sample behind each output: exact at pass-through, else the run's last.
             index.append(np.arange(a, b) if self.chain.resampler.passthrough else np.full(len(y), b - 1))
-        return ChunkResult(
-            proba=np.concatenate(probas) if probas else np.zeros((0, 2)),
-            decisions=decisions,
-            index=np.concatenate(index) if index else np.zeros(0, dtype=np.int64),
-        )
+            m += len(y)
+        proba = np.concatenate(probas) if probas else np.zeros((0, self.n_outputs))
+        idx = np.concatenate(index) if index else np.zeros(0, dtype=np.int64)
+        t = base + idx / self.fs_in
+        p_rest = proba[:, 2] if self.has_rest else None
+        decisions, directives = [], []
+        for i in range(len(idx)):
+            if i in resets:
+                self.policy.reset()
+            r = reasons[i]
+            if r is None:
+                self.counters.predictions += 1
+            else:
+                self.counters.abstain(r)
+            out, dirs = self.policy.step(
+                None if r is not None else proba[i, :2], 0.0 if p_rest is None or r is not None else float(p_rest[i]),
+                r, i, float(t[i]))
+            decisions.append(out)
+            directives.extend(dirs)
+        if len(idx) in resets:
+            self.policy.reset()
+        return ChunkResult(proba[:, :2], decisions, idx, directives, t, p_rest)
+
+    def _predict(self, covs: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[Reason | None]]:
+        """Plain path: probabilities and the abstention reason (None: a prediction) per output."""
+        m = len(covs)
+        proba = np.full((m, self.n_outputs), np.nan)
+        good = np.zeros(m, dtype=bool)
+        flat = np.zeros(m, dtype=bool)
+        if complete.any():
+            p, g, fl = self.predict_covs(covs[complete])
+            proba[complete], good[complete], flat[complete] = p, g, fl
+        self.counters.flat_windows += int(flat.sum())
+        self.counters.not_spd_windows += int((complete & ~good & ~flat).sum())
+        why = [None if g else (Reason.INVALID_WINDOW if c else Reason.WARMUP)
+               for c, g in zip(complete.tolist(), good.tolist(), strict=True)]
+        return proba, why
 
     # -- issue 8: potato and re-centring ---------------------------------------------------
-    def _process_live(self, raw: np.ndarray, complete: np.ndarray, probas: list) -> list[DecisionOutput]:
+    def _process_live(self, raw: np.ndarray, complete: np.ndarray, probas: list, why: list) -> None:
         live = self.live
-        out: list[DecisionOutput] = []
         m = len(raw)
         start = 0
         while start < m:
             stop = min(m, start + live.every - live.position % live.every)
             p, reasons = self._live_block(raw[start:stop], complete[start:stop])
             probas.append(p)
-            for i in range(stop - start):
-                if reasons[i] is None:
-                    d = self.stage.step(p[i])
-                    self.counters.predictions += 1
-                else:
-                    d = self.stage.step(None, reasons[i])
-                    self.counters.abstain(reasons[i])
-                out.append(d)
+            why.extend(reasons)
             live.position += stop - start
             if live.position % live.every == 0:
                 live.commit()
             start = stop
-        return out
 
     def _live_block(self, raw: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
         live = self.live
         b = len(raw)
-        proba = np.full((b, 2), np.nan)
-        reasons: list[str | None] = ["warmup"] * b
+        proba = np.full((b, self.n_outputs), np.nan)
+        reasons: list[Reason | None] = [Reason.WARMUP] * b
         sel = np.flatnonzero(complete)
         if sel.size == 0:
             return proba, reasons
@@ -333,14 +370,14 @@ class StreamEngine:
         self.counters.flat_windows += int(flat.sum())
         ok = sel[~flat]
         for i in sel[flat]:
-            reasons[i] = "invalid_window"
+            reasons[i] = Reason.INVALID_WINDOW
         if ok.size == 0:
             return proba, reasons
         covs = regularized(raw[ok], self.engine)
         t, valid, logm = project(live.isqrt, covs)
         self.counters.not_spd_windows += int((~valid).sum())
         for i in ok[~valid]:
-            reasons[i] = "invalid_window"
+            reasons[i] = Reason.INVALID_WINDOW
         good = ok[valid]
         if good.size == 0:
             return proba, reasons
@@ -353,7 +390,7 @@ class StreamEngine:
         else:
             artifact, ld = np.zeros(len(good), dtype=bool), np.zeros((len(good), 0))
         for j, i in enumerate(good):
-            reasons[i] = "artifact" if artifact[j] else None
+            reasons[i] = Reason.ARTIFACT if artifact[j] else None
         proba[good[artifact]] = np.nan  # abstentions carry no probabilities
         # State updates wait for the end of the block, so chunking does not change results.
         live.pending.append((cv, ld, artifact, lv if live.recentering is not None else lv[:0], p))

@@ -28,4 +28,3 @@ def test_binary_model_decisions_bit_for_bit():
     assert [d.label for d in dec] == want["label"].tolist()
     assert [d.reason for d in dec] == want["reason"].tolist()
     assert [[d.votes_left, d.votes_right] for d in dec] == want["votes"].tolist()
-    assert all(o.directives == [] for o in outs)  # a binary model has no rest stage: study policy

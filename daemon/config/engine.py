@@ -63,6 +63,34 @@ class DecisionConfig(Section):
         0.5, ge=0.5, lt=1.0, description="fraction of the queue a label must exceed to win the vote"
     )
     publish_every: int = Field(1, ge=1, le=1000, description="publish a decision every N chunks")
+    policy: Literal["auto", "evidence", "study"] = Field(
+        "auto", description="directives from: evidence accumulation, the study's threshold + queue + majority, "
+        "or auto (evidence for a model with a rest stage, study for a binary model); see docs/decision.md"
+    )
+    mode: Literal["self_paced", "cued"] = Field(
+        "self_paced", description="self_paced: a directive per commit; cued: exactly one directive per cue marker"
+    )
+    tau_s: float = Field(0.5, gt=0, le=60, description="evidence policy: time constant of the leaky evidence (s)")
+    reject: float = Field(0.0, ge=-10, le=10, description="evidence policy: rejection level (log-odds); "
+                          "below it a side re-arms and its rise ends")
+    commit: float = Field(1.0, ge=-10, le=10, description="evidence policy: commit level (log-odds)")
+    dwell_s: float = Field(0.25, ge=0, le=10, description="evidence policy: evidence must hold the commit level this long (s)")
+    refractory_s: float = Field(3.0, ge=0, le=600, description="evidence policy: no commit this long after a commit (s)")
+    cue_span_s: tuple[float, float] = Field(
+        (0.5, 2.0), description="cued mode: span after each cue (s) whose evidence answers it"
+    )
+    cue_reject: float = Field(
+        0.0, ge=0, le=10, description="cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this"
+    )
+
+    @model_validator(mode="after")
+    def _levels_ok(self) -> DecisionConfig:
+        if self.reject > self.commit:
+            raise ValueError(f"reject {self.reject} must not exceed commit {self.commit}")
+        a, b = self.cue_span_s
+        if not 0 <= a < b <= 60:
+            raise ValueError(f"cue_span_s {self.cue_span_s} must satisfy 0 <= start < end <= 60")
+        return self
 
 
 class EngineConfig(Section):

@@ -1,5 +1,12 @@
-"""Decision stage: threshold, queue, majority vote."""
+"""Decision layer: per-sample decisions (study threshold/queue/majority or evidence) and directives."""
 
+from daemon.decision.directive import Directive
+from daemon.decision.evidence import EvidencePolicy, log_odds
+from daemon.decision.policy import DecisionPolicy, resolve_policy
 from daemon.decision.stage import DecisionOutput, DecisionStage
+from daemon.decision.vocab import ABSTENTIONS, SIDES, CueKind, Mode, Policy, Reason, Side, cue_kind
 
-__all__ = ["DecisionOutput", "DecisionStage"]
+__all__ = [
+    "ABSTENTIONS", "SIDES", "CueKind", "DecisionOutput", "DecisionPolicy", "DecisionStage", "Directive",
+    "EvidencePolicy", "Mode", "Policy", "Reason", "Side", "cue_kind", "log_odds", "resolve_policy",
+]

@@ -7,13 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.classifier.base import CLASSES
+from daemon.decision.vocab import SIDES, Reason, Side
 
 
 @dataclass(frozen=True)
 class DecisionOutput:
-    label: str  # "left" | "right" | "none"
-    reason: str  # "ok" | "below_threshold" | "no_majority" | "warmup" | "invalid_window" | "artifact"
+    label: Side
+    reason: Reason
     p_left: float | None
     p_right: float | None
     votes_left: int
@@ -42,23 +42,24 @@ class DecisionStage:
         right = sum(self._votes)
         return len(self._votes) - right, right
 
-    def _verdict(self, reason_if_none: str, p: np.ndarray | None) -> DecisionOutput:
+    def _verdict(self, reason_if_none: Reason, p: np.ndarray | None) -> DecisionOutput:
         n_left, n_right = self.votes
         need = self.majority * self.q
-        label, reason = "none", reason_if_none
+        label, reason = Side.NONE, Reason(reason_if_none)
         if n_left > need:
-            label, reason = CLASSES[0], "ok"
+            label, reason = SIDES[0], Reason.OK
         elif n_right > need:
-            label, reason = CLASSES[1], "ok"
+            label, reason = SIDES[1], Reason.OK
         pl, pr = (None, None) if p is None else (float(p[0]), float(p[1]))
         return DecisionOutput(label, reason, pl, pr, n_left, n_right)
 
-    def step(self, proba: np.ndarray | None, abstain: str | None = None) -> DecisionOutput:
+    def step(self, proba: np.ndarray | None, abstain: Reason | str | None = None) -> DecisionOutput:
         """One prediction (``proba`` = [p_left, p_right]) or one abstention with its reason."""
         if abstain is not None or proba is None:
             n_left, n_right = self.votes
-            return DecisionOutput("none", abstain or "invalid_window", None, None, n_left, n_right)
+            return DecisionOutput(Side.NONE, Reason(abstain or Reason.INVALID_WINDOW), None, None, n_left, n_right)
         if float(np.max(proba)) > self.threshold:
             self._votes.append(int(np.argmax(proba)))
-            return self._verdict("no_majority", proba)
-        return self._verdict("below_threshold", proba)
+            return self._verdict(Reason.NO_MAJORITY, proba)
+        # Kept as published (issue 12): the old majority still answers "ok" below threshold.
+        return self._verdict(Reason.BELOW_THRESHOLD, proba)

@@ -1,0 +1,116 @@
+"""Directives: one per commit, none in the refractory period; cued mode one per cue and nothing else."""
+
+import numpy as np
+import pytest
+
+from daemon.config.engine import DecisionConfig
+from daemon.decision import DecisionPolicy, EvidencePolicy, Reason, Side, cue_kind
+from daemon.engine import StreamEngine
+from tests.tiny_model import synthetic, tiny_model
+
+FS = 160.0
+
+
+def feed(policy, p_right, p_rest=0.0, t0=0.0):
+    """Step a policy through constant-probability samples; return the directives."""
+    out = []
+    for k, pr in enumerate(np.broadcast_to(p_right, np.shape(p_right))):
+        rest = p_rest if np.isscalar(p_rest) else p_rest[k]
+        _, d = policy.step(np.array([1 - pr, pr]), rest, None, k, t0 + k / FS)
+        out.extend(d)
+    return out
+
+
+def test_evidence_commits_once_per_rise_and_not_in_refractory():
+    cfg = DecisionConfig(policy="evidence", tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.2, refractory_s=2.0)
+    pol = DecisionPolicy(cfg, FS, has_rest=True)
+    # 3 s of a confident right intention: one directive, not one per sample.
+    d = feed(pol, np.full(480, 0.95))
+    assert [x.side for x in d] == [Side.RIGHT]
+    assert d[0].evidence >= 1.0 and d[0].rise_s >= 0.2 and d[0].probability == pytest.approx(0.95)
+    # Rest drains the evidence (the side re-arms); a left intention after the refractory period
+    # (2 s after the commit near 0.3 s) commits once.
+    d2 = feed(pol, np.full(160, 0.5), p_rest=0.95)
+    assert d2 == []
+    d3 = feed(pol, np.full(480, 0.05))
+    assert [x.side for x in d3] == [Side.LEFT]
+
+
+def test_refractory_blocks_a_second_commit():
+    cfg = DecisionConfig(policy="evidence", tau_s=0.1, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=5.0)
+    pol = DecisionPolicy(cfg, FS, has_rest=True)
+    # Right, rest, left within 5 s: the left rise comes inside the refractory period.
+    seq = np.concatenate([np.full(160, 0.95), np.full(80, 0.5), np.full(320, 0.05)])
+    rest = np.concatenate([np.zeros(160), np.full(80, 0.99), np.zeros(320)])
+    d = feed(pol, seq, rest)
+    assert [x.side for x in d] == [Side.RIGHT]
+    # The same stream with a short refractory period commits both.
+    cfg2 = cfg.model_copy(update={"refractory_s": 0.5})
+    d = feed(DecisionPolicy(cfg2, FS, has_rest=True), seq, rest)
+    assert [x.side for x in d] == [Side.RIGHT, Side.LEFT]
+
+
+def test_rest_probability_drains_evidence():
+    ev = EvidencePolicy(FS, tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=0.0)
+    for k in range(320):
+        ev.step(np.array([0.02, 0.98]), 0.9, None, k, None)
+    assert max(ev.e) < 0  # a confident side during rest is no intention
+
+
+def test_abstentions_age_evidence_out():
+    ev = EvidencePolicy(FS, tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=0.0)
+    for k in range(160):
+        ev.step(np.array([0.02, 0.98]), 0.0, None, k, None)
+    high = ev.e[1]
+    for k in range(160):
+        out, d = ev.step(None, 0.0, Reason.ARTIFACT, k, None)
+        assert d is None and out.reason == "artifact"
+    assert ev.e[1] < 0.05 * high
+
+
+def test_cue_vocabulary():
+    assert cue_kind("go") == "go" and cue_kind("LEFT") == "left" and cue_kind("right") == "right"
+    assert cue_kind("rest") is None and cue_kind("T0") is None
+
+
+@pytest.mark.parametrize("policy", ["evidence", "study"])
+def test_cued_mode_one_directive_per_cue_and_nothing_else(policy):
+    model = tiny_model("svm")
+    data = synthetic(n_trials=8, seed=3)
+    cfg = DecisionConfig(policy=policy, mode="cued", cue_span_s=(0.5, 2.0))
+    eng = StreamEngine(model, 160.0, cfg)
+    onsets = [int(np.flatnonzero(data.trials == k)[0]) for k in range(8)]
+    cues = {a: ("left" if data.labels[a] == 0 else "right") for a in onsets}
+    got, n = [], 0
+    for a in range(0, len(data.data), 16):
+        for c in [c for c in cues if a <= c < a + 16]:
+            assert eng.cue(cues[c], c / 160.0)
+        assert not eng.cue("rest", a / 160.0)  # rest markers are no cues
+        r = eng.process(data.data[a : a + 16], t0=a / 160.0)
+        for d in r.directives:
+            # issued by the first output past the span's end, never later
+            assert r.t[d.position] > d.t_cue + 2.0
+            assert d.position == 0 or r.t[d.position - 1] <= d.t_cue + 2.0
+        got.extend(r.directives)
+        n += r.n
+    assert [d.cue for d in got] == [cues[c] for c in onsets]
+    assert [d.t_cue for d in got] == [c / 160.0 for c in onsets]
+    # The synthetic trials are easy: the answers name the cued side.
+    assert sum(d.side == d.cue for d in got) >= 7
+
+
+def test_self_paced_study_directives_on_label_change():
+    model = tiny_model("svm")
+    data = synthetic(n_trials=6, seed=7)
+    eng = StreamEngine(model, 160.0)
+    labels, dirs = [], []
+    for a in range(0, len(data.data), 16):
+        r = eng.process(data.data[a : a + 16])
+        before = len(labels)
+        labels.extend(o.label for o in r.decisions)
+        for d in r.directives:
+            k = before + d.position
+            assert labels[k] == d.side and k > 0 and labels[k - 1] != d.side
+        dirs.extend(r.directives)
+    runs = sum(1 for i, lab in enumerate(labels) if lab != "none" and (i == 0 or labels[i - 1] != lab))
+    assert len(dirs) == runs > 0
