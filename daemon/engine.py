@@ -8,7 +8,7 @@ objects fed a whole recording) and :func:`features`; the live path calls
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -212,6 +212,8 @@ class StreamEngine:
         self.policy = DecisionPolicy(decision or self.engine.decision, self.engine.dsp.sfreq, self.has_rest)
         self.counters = EngineCounters()
         self.samples_in = 0  # input samples seen (the offline clock when process() gets no t0)
+        # Observer of every directive as it is issued (evaluation, recording); must not block.
+        self.on_directive: Callable[[Directive], None] | None = None
 
     @property
     def cov(self) -> SlidingCovariance:
@@ -326,6 +328,9 @@ class StreamEngine:
             directives.extend(dirs)
         if len(idx) in resets:
             self.policy.reset()
+        if self.on_directive is not None:
+            for d in directives:
+                self.on_directive(d)
         return ChunkResult(proba[:, :2], decisions, idx, directives, t, p_rest)
 
     def _predict(self, covs: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[Reason | None]]:

@@ -26,9 +26,11 @@ import numpy as np
 
 from daemon.classifier.base import CLASSES
 from daemon.config.engine import DecisionConfig
+from daemon.decision import Directive, cue_kind
 from daemon.model import Model
 from daemon.offline.datasets import Recording
 from daemon.offline.labelling import cue_labels
+from daemon.offline.outcomes import Event
 from daemon.service.stream_session import StreamSession
 from daemon.wire import StreamInfo, decode_chunk, encode_chunk
 
@@ -55,6 +57,19 @@ def stream_info_of(recording: Recording, stream: str = "eval", dtype: str = "flo
     return recording_stream_info(recording, stream, dtype)
 
 
+@dataclass
+class Streamed:
+    """A streaming run: per-sample and published traces, and every directive issued."""
+
+    samples: Trace
+    published: Trace
+    directives: list[Directive]
+
+    def events(self) -> list[Event]:
+        """The directives as outcome events (times from the recording's first sample)."""
+        return [Event(d.t, d.side, d.t_cue) for d in self.directives]
+
+
 def stream_full_speed(
     model: Model,
     recording: Recording,
@@ -74,14 +89,39 @@ def stream_full_speed(
     published : Trace
         The output the daemon publishes per chunk (its newest sample), as over Zenoh.
     """
+    run = stream_run(model, recording, chunk, decision, dtype, progress)
+    return run.samples, run.published
+
+
+def stream_run(
+    model: Model,
+    recording: Recording,
+    chunk: int = 16,
+    decision: DecisionConfig | None = None,
+    dtype: str = "float32",
+    progress: Callable[[int, int], None] | None = None,
+) -> Streamed:
+    """:func:`stream_full_speed` that also collects the directives.
+
+    In cued mode (``decision.mode``) every left/right event of the recording is given to the
+    engine as a cue (its label, at its onset) before the chunk that holds it, as the daemon
+    does with the stream's markers.
+    """
     info = stream_info_of(recording, dtype=dtype)
-    session = StreamSession("eval", model, decision or model.engine.decision)
+    decision = decision or model.engine.decision
+    session = StreamSession("eval", model, decision)
     session.on_info(info)
+    directives: list[Directive] = []
+    session.engine.on_directive = directives.append
+    cues = sorted((e.onset, e.label) for e in recording.events if cue_kind(e.label) is not None)
     ratio = recording.sfreq / model.engine.dsp.sfreq
     s_seq, s_p, s_d, p_seq, p_p, p_d = [], [], [], [], [], []
     n = recording.n_samples
     for a in range(0, n, chunk):
         b = min(n, a + chunk)
+        while cues and cues[0][0] < b:
+            onset, label = cues.pop(0)
+            session.engine.cue(label, onset / recording.sfreq)
         c = decode_chunk(encode_chunk(recording.data[a:b], a, a / recording.sfreq, info.desc_id, dtype))
         out = session.on_chunk(c, time.time())
         if out is None or not out.outputs:
@@ -103,7 +143,7 @@ def stream_full_speed(
             progress(b, n)
     samples = Trace(np.concatenate(s_seq), np.concatenate(s_p), np.concatenate(s_d)) if s_seq else Trace.empty()
     published = Trace(np.array(p_seq, np.int64), np.array(p_p, float), np.array(p_d, np.int64))
-    return samples, published
+    return Streamed(samples, published, directives)
 
 
 def score(trace: Trace, recording: Recording, span: tuple[float, float] = (0.0, 0.0)) -> dict:
