@@ -67,16 +67,18 @@ engine:  # signal path and classifier
     policy: "auto"
     # self_paced: a directive per commit; cued: exactly one directive per cue marker (one of self_paced / cued)
     mode: "self_paced"
-    # evidence policy: time constant of the leaky evidence (s) (float; > 0, <= 60)
-    tau_s: 0.5
-    # evidence policy: rejection level (log-odds); below it a side re-arms and its rise ends (float; >= -10, <= 10)
-    reject: 0.0
-    # evidence policy: commit level (log-odds) (float; >= -10, <= 10)
-    commit: 1.0
-    # evidence policy: evidence must hold the commit level this long (s) (float; >= 0, <= 10)
-    dwell_s: 0.25
-    # evidence policy: no commit this long after a commit (s) (float; >= 0, <= 600)
-    refractory_s: 3.0
+    # evidence policy: time constant of the leaky evidence (s); null: the model's (CV at training), else 0.5 (float | None; > 0, <= 60)
+    tau_s: null
+    # evidence policy: rejection level (log-odds), below it a side re-arms and its rise ends; null: the model's, else 0.2 (float | None; >= 0, <= 10)
+    reject: null
+    # evidence policy: commit level (log-odds); null: the model's, else 1 (float | None; >= 0, <= 10)
+    commit: null
+    # evidence policy: commit only while the rest evidence (log-odds of p_rest) is at most this; null: the model's, else 10 (off) (float | None; >= -10, <= 10)
+    rest_gate: null
+    # evidence policy: evidence must hold the commit level this long (s); null: the model's, else 0.25 (float | None; >= 0, <= 10)
+    dwell_s: null
+    # evidence policy: no commit this long after a commit (s); null: the model's, else 3 (float | None; >= 0, <= 600)
+    refractory_s: null
     # cued mode: span after each cue (s) whose evidence answers it (tuple[float, float])
     cue_span_s: [0.5, 2.0]
     # cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this (float; >= 0, <= 10)

@@ -15,6 +15,7 @@ import numpy as np
 
 from daemon.adaptation import OnlinePotato, Recentering, project
 from daemon.classifier import make_evaluator
+from daemon.classifier.staged import TwoStageEvaluator
 from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
 from daemon.decision import DecisionOutput, DecisionPolicy, Directive, Reason
@@ -199,6 +200,9 @@ class StreamEngine:
         art = artifact if artifact is not None else self.engine.artifact
         ada = adaptation if adaptation is not None else self.engine.adaptation
         self.evaluator = make_evaluator(model.classifier, model.params, fast=fast)
+        if model.rest is not None:  # issue 12: p(rest) from a second stage on the same features
+            self.evaluator = TwoStageEvaluator(
+                self.evaluator, make_evaluator(model.rest.classifier, model.rest.params, fast=fast))
         self.live: LiveAdaptation | None = None
         if art.enabled or ada.enabled:
             if self.engine.features.kind != "tangent" or self.evaluator.input_kind == "matrix":
@@ -209,7 +213,8 @@ class StreamEngine:
         self.tangent = TangentSpace(model.reference) if self.engine.features.kind == "tangent" else None
         self.n_outputs = int(getattr(self.evaluator, "n_outputs", 2))  # 3: [p_left, p_right, p_rest]
         self.has_rest = self.n_outputs == 3
-        self.policy = DecisionPolicy(decision or self.engine.decision, self.engine.dsp.sfreq, self.has_rest)
+        self.policy = DecisionPolicy(decision or self.engine.decision, self.engine.dsp.sfreq, self.has_rest,
+                                     self.engine.decision)
         self.counters = EngineCounters()
         self.samples_in = 0  # input samples seen (the offline clock when process() gets no t0)
         # Observer of every directive as it is issued (evaluation, recording); must not block.
@@ -242,7 +247,7 @@ class StreamEngine:
 
     def replace_decision(self, decision: DecisionConfig) -> None:
         """New decision settings (config reload) without losing the signal state."""
-        self.policy = DecisionPolicy(decision, self.engine.dsp.sfreq, self.has_rest)
+        self.policy = DecisionPolicy(decision, self.engine.dsp.sfreq, self.has_rest, self.engine.decision)
 
     def cue(self, label: str, t: float) -> bool:
         """Cued mode: a cue marker at source time ``t`` (see :class:`~daemon.decision.DecisionPolicy`).

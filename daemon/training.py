@@ -4,6 +4,11 @@ Windows come from :func:`daemon.engine.batch_covariances` (the streaming DSP and
 covariance fed whole recordings), every ``features.train_stride``-th sample: neighbouring
 windows share all but a few samples, so using every one multiplies training time and support
 vectors without adding information. A window is labelled by its newest sample.
+
+Labels 0/1 (left/right) give today's binary model. With rest windows (label 2, see
+:mod:`daemon.offline.labelling`) the model gets two stages on the same tangent vectors
+(:mod:`daemon.classifier.staged`): rest-vs-intention on all windows, left/right on the
+intention windows.
 """
 
 from __future__ import annotations
@@ -17,15 +22,16 @@ import numpy as np
 from pyriemann.geometry.mean import mean_riemann
 
 from daemon.classifier import Trained, fit_classifier
+from daemon.classifier.staged import rest_targets
 from daemon.config.engine import EngineConfig
 from daemon.engine import batch_covariances, features
 from daemon.features import TangentSpace
-from daemon.model import Model, with_id
+from daemon.model import Model, RestStage, with_id
 
 
 @dataclass(frozen=True)
 class LabelledData:
-    """One recording with per-sample labels (0 left, 1 right, -1 none) and trial ids (-1 none)."""
+    """One recording with per-sample labels (0 left, 1 right, 2 rest, -1 none) and trial ids (-1 none)."""
 
     data: np.ndarray
     sfreq: float
@@ -44,8 +50,9 @@ class WindowSet:
 @dataclass
 class TrainResult:
     model: Model
-    trained: Trained
+    trained: Trained  # the left/right classifier
     windows: WindowSet
+    rest: Trained | None = None  # the rest-vs-intention stage, when rest windows were given
 
 
 def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int | None = None) -> WindowSet:
@@ -83,15 +90,25 @@ def library_versions() -> dict[str, str]:
 def fit_windows(
     ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None
 ) -> TrainResult:
-    """Reference = Riemannian mean of the training covariances; classifier on tangent vectors."""
-    if len(np.unique(ws.y)) != 2:
+    """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
+
+    With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows and
+    the left/right classifier on the others.
+    """
+    classes = set(np.unique(ws.y).tolist())
+    if not {0, 1} <= classes or not classes <= {0, 1, 2}:
         raise ValueError("training needs windows of both classes (left and right)")
+    with_rest = 2 in classes
+    if with_rest and engine.classifier.kind == "mdm":
+        raise ValueError("a rest stage needs a tangent-space classifier (not mdm)")
     reference = mean_riemann(ws.covs)
     tangent = TangentSpace(reference)
     x, valid = features(ws.covs, engine.features.kind, tangent)
     if not valid.all():
         raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
-    trained = fit_classifier(engine.classifier, x, ws.y, ws.groups, covs=ws.covs)
+    lr = ws.y < 2
+    trained = fit_classifier(engine.classifier, x[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
+    rest = fit_classifier(engine.classifier, x, rest_targets(ws.y), ws.groups) if with_rest else None
     prov = {
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "n_windows": int(len(ws.y)),
@@ -99,8 +116,10 @@ def fit_windows(
         "versions": library_versions(),
         **(provenance or {}),
     }
-    model = with_id(Model(tuple(channels), engine, reference, engine.classifier.kind, trained.params, prov))
-    return TrainResult(model, trained, ws)
+    stage = RestStage(engine.classifier.kind, rest.params) if rest is not None else None
+    model = with_id(Model(tuple(channels), engine, reference, engine.classifier.kind, trained.params, prov,
+                          rest=stage))
+    return TrainResult(model, trained, ws, rest)
 
 
 def fit_model(
@@ -113,7 +132,8 @@ def fit_model(
     return fit_windows(windows_of(items, engine), chans, engine, provenance)
 
 
-def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0) -> LabelledData:
+def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0,
+                       rest_settle_s: float | None = None) -> LabelledData:
     """A :class:`~daemon.offline.datasets.Recording` labelled from its left/right events.
 
     Parameters
@@ -122,10 +142,13 @@ def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0) -> La
     pre_s, post_s : float
         Span of each trial relative to its cue (see :func:`daemon.offline.labelling.cue_labels`);
         ``pre_s=-1, post_s=1`` shifts the span one second later.
+    rest_settle_s : float, optional
+        Also label clean rest from the recording's rest events (see ``cue_labels``).
     """
     from daemon.offline.labelling import cue_labels
 
-    labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, pre_s, post_s)
+    labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, pre_s, post_s,
+                                rest_settle_s)
     return LabelledData(recording.data, recording.sfreq, recording.channels, labels, trials)
 
 
@@ -153,7 +176,8 @@ class SubjectTraining:
 
 
 def train_subject(
-    recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None
+    recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
+    rest: bool = True, policy_grid=None,
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -168,22 +192,30 @@ def train_subject(
         Extra provenance stored in the artifact (dataset, subject, runs).
     progress : callable, optional
         ``progress(what, done, total)``.
+    rest : bool
+        Learn a rest stage from the recordings' rest events (clean rest, see
+        :mod:`daemon.offline.labelling`) and choose the evidence policy's levels by CV
+        (:func:`daemon.offline.search.search_decision`). Without rest events the model is binary.
+    policy_grid : daemon.offline.search.PolicyGrid, optional
     """
     import time
 
     from threadpoolctl import threadpool_limits
 
+    from daemon.offline.labelling import REST_SETTLE_S
     from daemon.offline.regions import CHANNEL_SETS, select
-    from daemon.offline.search import search
+    from daemon.offline.search import search, search_decision
 
     t0 = time.perf_counter()
     found = search(recordings, base, space, progress=progress)
     engine = found.engine(base)
     shift = found.best.shift
     recs = [select(r, CHANNEL_SETS[found.best.channels]) for r in recordings]
-    items = [calibration_blocks(labelled_from_cues(r, -shift, shift)) for r in recs]
+    with_rest = rest and any(e.label == "rest" for r in recs for e in r.events)
+    settle = REST_SETTLE_S if with_rest else None
     prov = {
-        "labelling": {"source": "cue", "pre_s": 0.0 - shift, "post_s": shift},
+        "labelling": {"source": "cue", "pre_s": 0.0 - shift, "post_s": shift,
+                      **({"rest_settle_s": settle} if with_rest else {})},
         "channel_set": found.best.channels,
         "search": {
             "best": found.table()[0],
@@ -192,5 +224,16 @@ def train_subject(
         **(provenance or {}),
     }
     with threadpool_limits(1):
+        if with_rest:
+            if progress:
+                progress("decision levels (out-of-fold)", 0, 1)
+            ds = search_decision(recs, engine, shift, policy_grid)
+            engine = engine.model_copy(update={"decision": engine.decision.model_copy(update=ds.best.settings())})
+            prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
+                                                "cv_false_directives_per_min": ds.best.false_per_min},
+                                       "curve": ds.curve(), "n_candidates": len(ds.candidates)}
+            if progress:
+                progress("decision levels (out-of-fold)", 1, 1)
+        items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]
         result = fit_model(items, engine, prov)
     return SubjectTraining(result, found, time.perf_counter() - t0)

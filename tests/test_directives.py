@@ -22,7 +22,8 @@ def feed(policy, p_right, p_rest=0.0, t0=0.0):
 
 
 def test_evidence_commits_once_per_rise_and_not_in_refractory():
-    cfg = DecisionConfig(policy="evidence", tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.2, refractory_s=2.0)
+    cfg = DecisionConfig(policy="evidence", tau_s=0.25, reject=0.3, commit=1.0, rest_gate=10.0, dwell_s=0.2,
+                         refractory_s=2.0)
     pol = DecisionPolicy(cfg, FS, has_rest=True)
     # 3 s of a confident right intention: one directive, not one per sample.
     d = feed(pol, np.full(480, 0.95))
@@ -37,7 +38,8 @@ def test_evidence_commits_once_per_rise_and_not_in_refractory():
 
 
 def test_refractory_blocks_a_second_commit():
-    cfg = DecisionConfig(policy="evidence", tau_s=0.1, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=5.0)
+    cfg = DecisionConfig(policy="evidence", tau_s=0.1, reject=0.3, commit=1.0, rest_gate=10.0, dwell_s=0.0,
+                         refractory_s=5.0)
     pol = DecisionPolicy(cfg, FS, has_rest=True)
     # Right, rest, left within 5 s: the left rise comes inside the refractory period.
     seq = np.concatenate([np.full(160, 0.95), np.full(80, 0.5), np.full(320, 0.05)])
@@ -51,21 +53,28 @@ def test_refractory_blocks_a_second_commit():
 
 
 def test_rest_probability_drains_evidence():
-    ev = EvidencePolicy(FS, tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=0.0)
-    for k in range(320):
-        ev.step(np.array([0.02, 0.98]), 0.9, None, k, None)
-    assert max(ev.e) < 0  # a confident side during rest is no intention
+    # A confident side with a high p(rest): the side evidence stays below commit, and the rest
+    # gate holds it back even at a low commit level.
+    for commit, gate in ((1.0, 10.0), (0.2, 0.0)):
+        ev = EvidencePolicy(FS, tau_s=0.25, reject=0.1, commit=commit, dwell_s=0.0, refractory_s=0.0, rest_gate=gate)
+        for k in range(320):
+            _, d = ev.step(np.array([0.02, 0.98]), 0.9, None, k, None)
+            assert d is None
+    # The same probabilities without rest commit at once.
+    ev = EvidencePolicy(FS, tau_s=0.25, reject=0.1, commit=1.0, dwell_s=0.0, refractory_s=0.0, rest_gate=0.0)
+    got = [ev.step(np.array([0.02, 0.98]), 0.05, None, k, None)[1] for k in range(320)]
+    assert [d.side for d in got if d is not None] == [Side.RIGHT]
 
 
 def test_abstentions_age_evidence_out():
     ev = EvidencePolicy(FS, tau_s=0.25, reject=0.0, commit=1.0, dwell_s=0.0, refractory_s=0.0)
     for k in range(160):
         ev.step(np.array([0.02, 0.98]), 0.0, None, k, None)
-    high = ev.e[1]
+    high = ev.e
     for k in range(160):
         out, d = ev.step(None, 0.0, Reason.ARTIFACT, k, None)
         assert d is None and out.reason == "artifact"
-    assert ev.e[1] < 0.05 * high
+    assert 0 < ev.e < 0.05 * high
 
 
 def test_cue_vocabulary():

@@ -70,12 +70,19 @@ class DecisionConfig(Section):
     mode: Literal["self_paced", "cued"] = Field(
         "self_paced", description="self_paced: a directive per commit; cued: exactly one directive per cue marker"
     )
-    tau_s: float = Field(0.5, gt=0, le=60, description="evidence policy: time constant of the leaky evidence (s)")
-    reject: float = Field(0.0, ge=-10, le=10, description="evidence policy: rejection level (log-odds); "
-                          "below it a side re-arms and its rise ends")
-    commit: float = Field(1.0, ge=-10, le=10, description="evidence policy: commit level (log-odds)")
-    dwell_s: float = Field(0.25, ge=0, le=10, description="evidence policy: evidence must hold the commit level this long (s)")
-    refractory_s: float = Field(3.0, ge=0, le=600, description="evidence policy: no commit this long after a commit (s)")
+    # Evidence levels: null = the model's own (chosen by CV at training), else the built-in default.
+    tau_s: float | None = Field(None, gt=0, le=60, description="evidence policy: time constant of the leaky "
+                                "evidence (s); null: the model's (CV at training), else 0.5")
+    reject: float | None = Field(None, ge=0, le=10, description="evidence policy: rejection level (log-odds), "
+                                 "below it a side re-arms and its rise ends; null: the model's, else 0.2")
+    commit: float | None = Field(None, ge=0, le=10, description="evidence policy: commit level (log-odds); "
+                                 "null: the model's, else 1")
+    rest_gate: float | None = Field(None, ge=-10, le=10, description="evidence policy: commit only while the rest "
+                                    "evidence (log-odds of p_rest) is at most this; null: the model's, else 10 (off)")
+    dwell_s: float | None = Field(None, ge=0, le=10, description="evidence policy: evidence must hold the commit "
+                                  "level this long (s); null: the model's, else 0.25")
+    refractory_s: float | None = Field(None, ge=0, le=600, description="evidence policy: no commit this long after "
+                                       "a commit (s); null: the model's, else 3")
     cue_span_s: tuple[float, float] = Field(
         (0.5, 2.0), description="cued mode: span after each cue (s) whose evidence answers it"
     )
@@ -85,7 +92,7 @@ class DecisionConfig(Section):
 
     @model_validator(mode="after")
     def _levels_ok(self) -> DecisionConfig:
-        if self.reject > self.commit:
+        if self.reject is not None and self.commit is not None and self.reject > self.commit:
             raise ValueError(f"reject {self.reject} must not exceed commit {self.commit}")
         a, b = self.cue_span_s
         if not 0 <= a < b <= 60:

@@ -1,12 +1,12 @@
 """Decision layer: per-sample decisions (study threshold/queue/majority or evidence) and directives."""
 
 from daemon.decision.directive import Directive
-from daemon.decision.evidence import EvidencePolicy, log_odds
-from daemon.decision.policy import DecisionPolicy, resolve_policy
+from daemon.decision.evidence import EvidencePolicy, logit
+from daemon.decision.policy import DecisionPolicy, effective, resolve_policy
 from daemon.decision.stage import DecisionOutput, DecisionStage
 from daemon.decision.vocab import ABSTENTIONS, SIDES, CueKind, Mode, Policy, Reason, Side, cue_kind
 
 __all__ = [
     "ABSTENTIONS", "SIDES", "CueKind", "DecisionOutput", "DecisionPolicy", "DecisionStage", "Directive",
-    "EvidencePolicy", "Mode", "Policy", "Reason", "Side", "cue_kind", "log_odds", "resolve_policy",
+    "EvidencePolicy", "Mode", "effective", "Policy", "Reason", "Side", "cue_kind", "logit", "resolve_policy",
 ]

@@ -1,17 +1,18 @@
 """Evidence accumulation: commit once per intention (docs/decision.md).
 
-Per output sample with probabilities p(left | intention), p(right | intention) and p(rest)
-(0 for a model without a rest stage), each side s gets the log-odds of "s and not rest"
+Per output sample with p(left | intention), p(right | intention) and p(rest) (0 for a model
+without a rest stage), two leaky (exponential) averages with a = exp(-1 / (tau_s * fs)):
 
-    q_s = (1 - p_rest) * p_s,    z_s = log(q_s / (1 - q_s))   (q clipped to [Q_MIN, 1 - Q_MIN])
+    side evidence  E <- a E + (1 - a) (1 - p_rest) log(p_right / p_left)
+    rest evidence  R <- a R + (1 - a) log(p_rest / (1 - p_rest))
 
-and its evidence is the leaky (exponential) average E_s <- a E_s + (1 - a) z_s with
-a = exp(-1 / (tau_s * fs)): evidence older than a few tau ages out, rest probability drains it.
-A side commits when E_s >= ``commit`` has held for ``dwell_s``, E_s is the larger of the two,
-the side is armed and no commit happened in the last ``refractory_s``. A committed side re-arms
-only once its evidence has fallen below ``reject`` (the rejection level): one directive per rise.
-Abstentions (warm-up, bad windows, artifacts) carry no probability: the evidence decays toward
-even odds (0) there.
+(probabilities clipped to [Q_MIN, 1 - Q_MIN]). Evidence older than a few tau ages out, and rest
+probability drains the side evidence (its new input is weighted by 1 - p_rest) and raises R.
+The side sign(E) commits when |E| >= ``commit`` and R <= ``rest_gate`` have held together for
+``dwell_s``, the side is armed and no commit happened in the last ``refractory_s``. A committed
+side re-arms only once |E| has fallen below ``reject`` (the rejection level) or E changed sign:
+one directive per rise. Abstentions (warm-up, bad windows, artifacts) carry no probability:
+both evidences decay toward 0 there.
 """
 
 from __future__ import annotations
@@ -27,75 +28,81 @@ from daemon.decision.vocab import SIDES, Reason, Side
 Q_MIN = 1e-3  # log-odds bounded to +-6.9 nats: one overconfident window cannot commit alone
 
 
-def log_odds(p_side: np.ndarray, p_rest: np.ndarray | float = 0.0) -> np.ndarray:
-    """log(q / (1 - q)) with q = (1 - p_rest) * p_side clipped to [Q_MIN, 1 - Q_MIN]."""
-    q = np.clip((1.0 - np.asarray(p_rest, dtype=np.float64)) * np.asarray(p_side, dtype=np.float64),
-                Q_MIN, 1.0 - Q_MIN)
+def logit(p: np.ndarray | float) -> np.ndarray:
+    """log(p / (1 - p)) with p clipped to [Q_MIN, 1 - Q_MIN]."""
+    q = np.clip(np.asarray(p, dtype=np.float64), Q_MIN, 1.0 - Q_MIN)
     return np.log(q) - np.log1p(-q)
 
 
 class EvidencePolicy:
-    """Leaky log-odds accumulation with rejection/commit levels, dwell and refractory period.
+    """Leaky side and rest evidence with rejection/commit levels, rest gate, dwell and refractory.
 
     Parameters
     ----------
     fs : float
-        Output rate (samples per second at the model rate); times are counted in samples.
-    tau_s, reject, commit, dwell_s, refractory_s : float
-        See the module docstring; ``reject <= commit``.
+        Output rate (samples per second); times are counted in samples.
+    tau_s, reject, commit, rest_gate, dwell_s, refractory_s : float
+        See the module docstring; ``0 <= reject <= commit``.
     """
 
     def __init__(self, fs: float, tau_s: float, reject: float, commit: float, dwell_s: float,
-                 refractory_s: float) -> None:
+                 refractory_s: float, rest_gate: float = math.inf) -> None:
         self.fs = fs
-        self.tau_s, self.reject, self.commit = tau_s, reject, commit
+        self.tau_s, self.reject, self.commit, self.rest_gate = tau_s, reject, commit, rest_gate
         self.dwell_s, self.refractory_s = dwell_s, refractory_s
         self.a = math.exp(-1.0 / (tau_s * fs))
         self.reset()
 
     def reset(self) -> None:
         """Forget all evidence (after a gap): nothing commits from data before it."""
-        self.e = [0.0, 0.0]
+        self.e = 0.0  # signed side evidence: > 0 right, < 0 left
+        self.r = 0.0  # rest evidence
         self.armed = [True, True]
-        self.rise = [None, None]  # sample count when E_s last rose above the rejection level
-        self.held = [None, None]  # sample count since which E_s >= commit
+        self.rise: int | None = None  # sample count when |E| last rose above the rejection level
+        self.held: int | None = None  # sample count since which the commit condition holds
         self.last_commit = -math.inf
         self.n = 0
+
+    @property
+    def side(self) -> int:
+        return int(self.e > 0)
 
     def step(self, p: np.ndarray | None, p_rest: float, abstain: Reason | None,
              position: int, t: float | None) -> tuple[DecisionOutput, Directive | None]:
         """One output sample: ``p`` = [p_left, p_right] given intention, or an abstention."""
         self.n += 1
-        if abstain is not None or p is None:
-            self.e = [self.a * e for e in self.e]
-            z = None
+        a = self.a
+        valid = abstain is None and p is not None
+        if valid:
+            z = float(logit(p[1]) - logit(p[0])) / 2.0
+            self.e = a * self.e + (1.0 - a) * (1.0 - p_rest) * z
+            self.r = a * self.r + (1.0 - a) * float(logit(p_rest))
         else:
-            z = log_odds(np.asarray(p[:2]), p_rest)
-            self.e = [self.a * e + (1.0 - self.a) * float(zs) for e, zs in zip(self.e, z, strict=True)]
-        for s in (0, 1):
-            e = self.e[s]
-            if e < self.reject:
-                self.rise[s] = None
-                self.armed[s] = True
-            elif self.rise[s] is None:
-                self.rise[s] = self.n
-            self.held[s] = (self.held[s] or self.n) if e >= self.commit else None
-        best = 0 if self.e[0] >= self.e[1] else 1
+            self.e *= a
+            self.r *= a
+        s, mag = self.side, abs(self.e)
+        if mag < self.reject:
+            self.rise = None
+            self.armed = [True, True]
+        else:
+            if self.rise is None:
+                self.rise = self.n
+            self.armed[1 - s] = True  # the other side re-arms when the sign flips
+        ready = mag >= self.commit and self.r <= self.rest_gate
+        self.held = (self.held or self.n) if ready else None
         directive = None
-        held = self.held[best]
-        if (z is not None and held is not None and self.armed[best]
-                and (self.n - held) / self.fs >= self.dwell_s
+        if (valid and self.held is not None and self.armed[s]
+                and (self.n - self.held) / self.fs >= self.dwell_s
                 and (self.n - self.last_commit) / self.fs >= self.refractory_s):
-            self.armed[best] = False
+            self.armed[s] = False
             self.last_commit = self.n
-            rise = self.rise[best] if self.rise[best] is not None else self.n
-            directive = Directive(SIDES[best], float(p[best]), self.e[best], (self.n - rise) / self.fs,
-                                  position, t=t)
-        if abstain is not None or p is None:
+            rise = self.rise if self.rise is not None else self.n
+            directive = Directive(SIDES[s], float(p[s]), mag, (self.n - rise) / self.fs, position, t=t)
+        if not valid:
             return DecisionOutput(Side.NONE, abstain or Reason.INVALID_WINDOW, None, None, 0, 0), directive
-        if self.e[best] >= self.commit:
-            label, reason = SIDES[best], Reason.OK
-        elif self.e[best] < self.reject:
+        if ready:
+            label, reason = SIDES[s], Reason.OK
+        elif mag < self.reject:
             label, reason = Side.NONE, Reason.BELOW_THRESHOLD
         else:
             label, reason = Side.NONE, Reason.NO_MAJORITY

@@ -26,7 +26,20 @@ from daemon.decision.evidence import Q_MIN, EvidencePolicy
 from daemon.decision.stage import DecisionOutput, DecisionStage
 from daemon.decision.vocab import SIDES, Mode, Policy, Reason, Side, cue_kind
 
-MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are answered NONE
+MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are dropped (counted)
+LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s")
+DEFAULT_LEVELS = {"tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0}
+
+
+def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = None) -> DecisionConfig:
+    """``decision`` with every unset (null) evidence level taken from the model's decision
+    settings (chosen by CV at training), else from :data:`DEFAULT_LEVELS`."""
+    fill = {}
+    for k in LEVELS:
+        if getattr(decision, k) is None:
+            own = getattr(model_decision, k) if model_decision is not None else None
+            fill[k] = own if own is not None else DEFAULT_LEVELS[k]
+    return decision.model_copy(update=fill) if fill else decision
 
 
 def resolve_policy(decision: DecisionConfig, has_rest: bool) -> Policy:
@@ -50,13 +63,18 @@ class DecisionPolicy:
     Parameters
     ----------
     decision : DecisionConfig
+        Unset evidence levels come from ``model_decision``, else the defaults (:func:`effective`).
     fs : float
         Output rate (the model rate).
     has_rest : bool
         Whether the model supplies p(rest) (decides ``policy: auto``).
+    model_decision : DecisionConfig, optional
+        The model's own decision settings.
     """
 
-    def __init__(self, decision: DecisionConfig, fs: float, has_rest: bool) -> None:
+    def __init__(self, decision: DecisionConfig, fs: float, has_rest: bool,
+                 model_decision: DecisionConfig | None = None) -> None:
+        decision = effective(decision, model_decision)
         self.config = decision
         self.fs = fs
         self.policy = resolve_policy(decision, has_rest)
@@ -64,7 +82,7 @@ class DecisionPolicy:
         d = decision
         self.stage = DecisionStage(d.threshold, d.queue, d.majority)
         self.evidence = (
-            EvidencePolicy(fs, d.tau_s, d.reject, d.commit, d.dwell_s, d.refractory_s)
+            EvidencePolicy(fs, d.tau_s, d.reject, d.commit, d.dwell_s, d.refractory_s, d.rest_gate)
             if self.policy is Policy.EVIDENCE else None
         )
         start, end = d.cue_span_s

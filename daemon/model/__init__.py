@@ -3,10 +3,11 @@
 from daemon.model.artifact import (
     ArtifactError,
     Model,
+    RestStage,
     load_model,
     save_model,
     validate_model,
     with_id,
 )
 
-__all__ = ["ArtifactError", "Model", "load_model", "save_model", "validate_model", "with_id"]
+__all__ = ["ArtifactError", "Model", "RestStage", "load_model", "save_model", "validate_model", "with_id"]

@@ -8,6 +8,9 @@ Layout (``np.savez``, loaded with ``allow_pickle=False``):
   every array (shape, dtype, SHA-256).
 - ``reference``: (n, n) SPD reference of the tangent space (Riemannian mean of training covs).
 - ``clf.<name>``: classifier parameters (see ``daemon.classifier.PARAM_SCHEMA``).
+- ``rest.<name>`` (models with a rest stage, issue 12): the rest-vs-intention classifier's
+  parameters; the metadata's ``rest`` record names its kind and structure (``two_stage``).
+  A model without it is binary (left/right) and gets the study's decision policy.
 
 ``model_id`` is ``sha256:`` + the hash of the metadata (without the id) and all arrays, so a
 file edited in any way (including a swapped channel order) fails verification.
@@ -38,6 +41,18 @@ class ArtifactError(ValueError):
     """A model file that cannot be used; the message names the fault."""
 
 
+REST_STRUCTURES = ("two_stage",)
+
+
+@dataclass(frozen=True)
+class RestStage:
+    """The rest-vs-intention stage of a model (see :mod:`daemon.classifier.staged`)."""
+
+    classifier: str
+    params: dict[str, np.ndarray]
+    structure: str = "two_stage"
+
+
 @dataclass(frozen=True)
 class Model:
     channels: tuple[str, ...]
@@ -47,6 +62,7 @@ class Model:
     params: dict[str, np.ndarray]
     provenance: dict[str, Any] = field(default_factory=dict)
     model_id: str = ""
+    rest: RestStage | None = None
 
     @property
     def n_channels(self) -> int:
@@ -69,11 +85,14 @@ def _arrays_of(model: Model) -> dict[str, np.ndarray]:
     arrays = {"reference": np.asarray(model.reference, dtype=np.float64)}
     for k, v in model.params.items():
         arrays[f"clf.{k}"] = np.asarray(v)
+    if model.rest is not None:
+        for k, v in model.rest.params.items():
+            arrays[f"rest.{k}"] = np.asarray(v)
     return arrays
 
 
 def _meta_of(model: Model, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    return {
+    meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "channels": list(model.channels),
@@ -84,13 +103,17 @@ def _meta_of(model: Model, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
             k: {"shape": list(a.shape), "dtype": a.dtype.str, "sha256": _sha(a)} for k, a in arrays.items()
         },
     }
+    if model.rest is not None:  # absent for binary models: their metadata and ids are unchanged
+        meta["rest"] = {"classifier": model.rest.classifier, "structure": model.rest.structure}
+    return meta
 
 
 def with_id(model: Model) -> Model:
     """The same model with its content id filled in."""
     arrays = _arrays_of(model)
     mid = _content_id(_meta_of(model, arrays), arrays)
-    return Model(model.channels, model.engine, model.reference, model.classifier, model.params, model.provenance, mid)
+    return Model(model.channels, model.engine, model.reference, model.classifier, model.params, model.provenance, mid,
+                 model.rest)
 
 
 def save_model(model: Model, path: str | Path) -> str:
@@ -177,6 +200,15 @@ def _from_contents(contents: dict[str, np.ndarray], where: str) -> Model:
         raise ArtifactError(f"{where}: classifier kind must be a string")
     if not isinstance(meta.get("provenance", {}), dict):
         raise ArtifactError(f"{where}: provenance must be a mapping")
+    rest = None
+    rest_params = {k[5:]: v for k, v in contents.items() if k.startswith("rest.")}
+    if "rest" in meta or rest_params:
+        r = meta.get("rest")
+        if not isinstance(r, dict) or not isinstance(r.get("classifier"), str) \
+                or r.get("structure") not in REST_STRUCTURES:
+            raise ArtifactError(f"{where}: rest stage record must name a classifier and a structure "
+                                f"in {REST_STRUCTURES}, got {r!r}")
+        rest = RestStage(r["classifier"], rest_params, r["structure"])
     model = Model(
         channels=tuple(channels),
         engine=engine,
@@ -185,6 +217,7 @@ def _from_contents(contents: dict[str, np.ndarray], where: str) -> Model:
         params=params,
         provenance=meta.get("provenance") or {},
         model_id=claimed,
+        rest=rest,
     )
     try:
         validate_model(model)
@@ -205,20 +238,33 @@ def validate_model(model: Model) -> None:
         raise ArtifactError("reference is not a finite symmetric matrix")
     if np.linalg.eigvalsh(ref)[0] <= 0:
         raise ArtifactError("reference is not positive definite")
-    if model.classifier not in PARAM_SCHEMA:
-        raise ArtifactError(f"unknown classifier kind {model.classifier!r}")
-    schema = PARAM_SCHEMA[model.classifier]
-    if set(model.params) != set(schema):
-        raise ArtifactError(f"classifier {model.classifier!r} needs parameters {sorted(schema)}, got {sorted(model.params)}")
+    _validate_classifier(model.classifier, model.params, n, "")
+    if model.rest is not None:
+        _validate_classifier(model.rest.classifier, model.rest.params, n, "rest stage: ")
+        if model.classifier == "mdm" or model.rest.classifier == "mdm":
+            raise ArtifactError("a rest stage needs vector (tangent-space) classifiers, not MDM")
+
+
+def _validate_classifier(kind: str, p: dict[str, np.ndarray], n: int, what: str) -> None:
+    try:
+        _check_params(kind, p, n)
+    except ArtifactError as exc:
+        raise ArtifactError(f"{what}{exc}") from None
+
+
+def _check_params(kind: str, p: dict[str, np.ndarray], n: int) -> None:
+    if kind not in PARAM_SCHEMA:
+        raise ArtifactError(f"unknown classifier kind {kind!r}")
+    schema = PARAM_SCHEMA[kind]
+    if set(p) != set(schema):
+        raise ArtifactError(f"classifier {kind!r} needs parameters {sorted(schema)}, got {sorted(p)}")
     for k, ndim in schema.items():
-        a = np.asarray(model.params[k])
+        a = np.asarray(p[k])
         if a.ndim != ndim:
             raise ArtifactError(f"parameter {k!r} has {a.ndim} dimensions, expected {ndim}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ArtifactError(f"parameter {k!r} has non-finite values")
     d = n * (n + 1) // 2
-    p = model.params
-    kind = model.classifier
     if kind == "svm" and (p["support_vectors"].shape[1] != d or p["dual_coef"].shape[0] != p["support_vectors"].shape[0]):
         raise ArtifactError(f"SVM support vectors {p['support_vectors'].shape} / coefficients {p['dual_coef'].shape} "
                             f"do not fit {d} features")

@@ -1,7 +1,14 @@
 """Per-sample labels and trial ids from cue events or from motion capture.
 
-Label codes: 0 = left, 1 = right, -1 = unlabelled (rest or outside a trial). A window is labelled
-by its newest sample, so a label span ``[a, b)`` of samples selects the windows ending there.
+Label codes: 0 = left, 1 = right, 2 = rest, -1 = unlabelled. A window is labelled by its newest
+sample, so a label span ``[a, b)`` of samples selects the windows ending there.
+
+Rest (issue 12) is labelled only when asked for (``rest_settle_s``): *clean rest* runs from
+``rest_settle_s`` (default 2 s, one covariance window) after a rest marker (EEGMMIDB T0, a cue
+file's or the synthetic source's rest) to the next cue, so every window ending there holds rest
+only; for motion capture, from ``rest_settle_s`` after a movement's end to the start of the next
+movement's label span (the study's rule: data more than 1 s before the onset is rest). Trial ids
+then number the trials and the rest periods together in time order.
 
 Two sources of movement timing:
 
@@ -21,11 +28,24 @@ from scipy.ndimage import uniform_filter1d
 
 from daemon.classifier.base import CLASSES
 
-LEFT, RIGHT, NONE = 0, 1, -1
+LEFT, RIGHT, NONE, REST = 0, 1, -1, 2
+REST_SETTLE_S = 2.0  # a 2 s window ending this long after rest starts holds rest only
+
+
+def _number_in_time(labels: np.ndarray) -> np.ndarray:
+    """Trial ids of the labelled runs of ``labels`` (a change of label starts a new run)."""
+    trials = np.full(len(labels), -1, dtype=np.int64)
+    on = labels >= 0
+    if not on.any():
+        return trials
+    start = on & np.concatenate([[True], (labels[1:] != labels[:-1]) | ~on[:-1]])
+    trials[on] = np.cumsum(start)[on] - 1
+    return trials
 
 
 def cue_labels(
-    n_samples: int, events: Sequence, sfreq: float, pre_s: float = 0.0, post_s: float = 0.0
+    n_samples: int, events: Sequence, sfreq: float, pre_s: float = 0.0, post_s: float = 0.0,
+    rest_settle_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Label each left/right event from ``pre_s`` before its onset to ``post_s`` after its end.
 
@@ -40,13 +60,29 @@ def cue_labels(
     pre_s, post_s : float
         Extension before the onset / after the end in seconds; negative values shrink the span
         (``pre_s=-1`` starts one second after the cue).
+    rest_settle_s : float, optional
+        Also label clean rest (``REST``) from this long after each ``rest`` event's onset to the
+        next left/right cue (or the event's end); trial spans win where they overlap.
 
     Returns
     -------
     labels : ndarray of int8, shape (n_samples,)
     trials : ndarray of int64, shape (n_samples,)
-        Trial id (left/right events counted in order), -1 outside trials.
+        Trial id (left/right events counted in order), -1 outside trials; with rest, the ids of
+        trials and rest periods together in time order.
     """
+    if rest_settle_s is not None:
+        labels, _ = cue_labels(n_samples, events, sfreq, pre_s, post_s)
+        rest = np.zeros(n_samples, dtype=bool)
+        cues = sorted(ev.onset for ev in events if ev.label in CLASSES)
+        for ev in events:
+            if ev.label != "rest":
+                continue
+            nxt = [c for c in cues if c > ev.onset]
+            a = ev.onset + int(round(rest_settle_s * sfreq))
+            rest[max(0, a) : min(n_samples, nxt[0] if nxt else ev.onset + ev.duration)] = True
+        labels[rest & (labels == NONE)] = REST
+        return labels, _number_in_time(labels)
     labels = np.full(n_samples, NONE, dtype=np.int8)
     trials = np.full(n_samples, -1, dtype=np.int64)
     trial = 0
@@ -184,14 +220,19 @@ def mocap_segments(
 
 
 def mocap_labels(
-    n_samples: int, movements: Sequence[Movement], sfreq: float, pre_s: float = 1.0, post_s: float = 0.0
+    n_samples: int, movements: Sequence[Movement], sfreq: float, pre_s: float = 1.0, post_s: float = 0.0,
+    rest_settle_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Label each movement from ``pre_s`` before its onset to ``post_s`` after its end.
+
+    ``rest_settle_s`` (optional) also labels rest: from this long after the previous movement's
+    end (or the recording's start) to ``pre_s`` before the next onset.
 
     Returns
     -------
     labels, trials : ndarray, shape (n_samples,)
-        As :func:`cue_labels`; one trial per movement.
+        As :func:`cue_labels`; one trial per movement (with rest: trials and rest periods
+        numbered together in time order).
     """
     labels = np.full(n_samples, NONE, dtype=np.int8)
     trials = np.full(n_samples, -1, dtype=np.int64)
@@ -200,4 +241,12 @@ def mocap_labels(
         b = min(n_samples, m.end + int(round(post_s * sfreq)))
         labels[a:b] = CLASSES.index(m.label)
         trials[a:b] = k
-    return labels, trials
+    if rest_settle_s is None:
+        return labels, trials
+    settle = int(round(rest_settle_s * sfreq))
+    ends = [0] + [m.end + settle for m in movements]
+    starts = [m.onset - int(round(pre_s * sfreq)) for m in movements] + [n_samples]
+    for a, b in zip(ends, starts, strict=True):
+        seg = slice(max(0, a), min(n_samples, b))
+        labels[seg] = np.where(labels[seg] == NONE, REST, labels[seg])
+    return labels, _number_in_time(labels)

@@ -142,6 +142,8 @@ def outcomes(
         "false_directives_per_min": false / rest_min if rest_min > 0 else nan,
         "itr_bits_per_min": wolpaw_bits(p) * selections / minutes if minutes > 0 else nan,
         "n_trials": n,
+        "n_correct": correct,
+        "n_wrong": wrong,
         "n_directives": len(ev),
         "n_false_directives": false,
         "clean_rest_min": rest_min,

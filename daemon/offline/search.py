@@ -258,3 +258,171 @@ def _svm_grid(
         Candidate(chans, win, tuple(band), shift, float(c), float(g), lab, float(np.mean(s)) if s else 0.0, tuple(s))
         for (c, g, lab), s in scores.items()
     ]
+
+
+# -- issue 12: the decision policy's levels, chosen on out-of-fold probabilities ---------------
+
+
+@dataclass(frozen=True)
+class PolicyGrid:
+    """Evidence-policy settings searched by :func:`search_decision` (``reject = reject_ratio * commit``).
+
+    ``max_false_per_min``: the most false directives per minute of clean rest a candidate may
+    make in CV; among those the best directive accuracy wins (none: the fewest false ones).
+    """
+
+    commits: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+    rest_gates: tuple[float, ...] = (10.0, 0.0, -0.5, -1.0)
+    reject_ratio: float = 0.3
+    taus: tuple[float, ...] = (0.5, 1.0)
+    dwells: tuple[float, ...] = (0.0, 0.25)
+    refractory: tuple[float, ...] = (3.0,)
+    max_false_per_min: float = 1.5
+    folds: int = 4
+    stride: int = 4
+    settle_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class PolicyCandidate:
+    commit: float
+    reject: float
+    rest_gate: float
+    tau_s: float
+    dwell_s: float
+    refractory_s: float
+    directive_accuracy: float
+    false_per_min: float
+
+    def settings(self) -> dict:
+        return {"commit": self.commit, "reject": self.reject, "rest_gate": self.rest_gate, "tau_s": self.tau_s,
+                "dwell_s": self.dwell_s, "refractory_s": self.refractory_s}
+
+
+@dataclass
+class DecisionSearch:
+    best: PolicyCandidate
+    candidates: list[PolicyCandidate]
+
+    def curve(self) -> list[dict]:
+        """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
+        b = self.best
+        pts = [c for c in self.candidates if (c.tau_s, c.dwell_s, c.refractory_s, c.rest_gate)
+               == (b.tau_s, b.dwell_s, b.refractory_s, b.rest_gate)]
+        return [{"commit": c.commit, "directive_accuracy": c.directive_accuracy,
+                 "false_directives_per_min": c.false_per_min} for c in sorted(pts, key=lambda c: c.commit)]
+
+
+@dataclass
+class OutOfFold:
+    """Out-of-fold [p_left, p_right, p_rest] of every ``stride``-th window, in time order, per
+    held-out segment: (recording index, newest input sample per window, probabilities)."""
+
+    segments: list[tuple[int, np.ndarray, np.ndarray]]
+    fs: float  # window rate
+
+
+def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
+                settle_s: float = 2.0, train_stride: int = 8) -> OutOfFold:
+    """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
+
+    Each fold fits the model (:func:`daemon.training.fit_windows`, both stages) on the other
+    blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and predicts
+    every window of the held-out block, labelled or not, so the policy runs on a realistic stream.
+    """
+    from daemon.classifier import make_evaluator
+    from daemon.classifier.staged import TwoStageEvaluator
+    from daemon.training import WindowSet, fit_windows
+
+    w = all_windows(recordings, engine, stride)
+    y = np.full(len(w.sample), -1, dtype=np.int64)
+    g = np.full(len(w.sample), -1, dtype=np.int64)
+    offset = 0
+    for k, rec in enumerate(recordings):
+        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
+        m = w.recording == k
+        y[m] = lab[w.sample[m]]
+        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
+        offset += int(tri.max(initial=-1)) + 1
+    blocks = trial_blocks(g, folds)
+    # Unlabelled windows belong to the block of the labelled window before them (after: at the start).
+    lab_idx = np.flatnonzero(blocks >= 0)
+    pos = np.clip(np.searchsorted(lab_idx, np.arange(len(blocks)), side="right") - 1, 0, len(lab_idx) - 1)
+    fold_of = np.where(blocks >= 0, blocks, blocks[lab_idx[pos]])
+    fs = engine.dsp.sfreq / stride
+    every = max(1, train_stride // stride)
+    segments = []
+    channels = list(recordings[0].channels)
+    for b in range(folds):
+        tr = np.flatnonzero((fold_of != b) & (y >= 0))[::every]
+        if not {0, 1, 2} <= set(np.unique(y[tr]).tolist()):
+            continue
+        res = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr]), channels, engine)
+        m = res.model
+        ev = TwoStageEvaluator(make_evaluator(m.classifier, m.params), make_evaluator(m.rest.classifier, m.rest.params))
+        te = np.flatnonzero(fold_of == b)
+        x, valid = features(w.covs[te], "tangent", TangentSpace(m.reference))
+        p = np.full((len(te), 3), np.nan)
+        p[valid] = ev.predict_proba(x[valid])
+        # Contiguous runs of held-out windows of one recording.
+        cut = np.flatnonzero((np.diff(te) != 1) | (np.diff(w.recording[te]) != 0)) + 1
+        for seg in np.split(np.arange(len(te)), cut):
+            i = te[seg]
+            segments.append((int(w.recording[i[0]]), w.sample[i], p[seg]))
+    return OutOfFold(segments, fs)
+
+
+def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
+                    oof: OutOfFold | None = None) -> DecisionSearch:
+    """Choose the evidence policy's levels by CV inside the training recordings.
+
+    Every candidate runs :class:`daemon.decision.EvidencePolicy` (the live code) over the
+    out-of-fold probabilities; directives are scored by :mod:`daemon.offline.outcomes` against
+    the held-out segment's trials and clean rest.
+    """
+    from daemon.offline.outcomes import clean_rest_of, trials_of
+
+    grid = grid or PolicyGrid()
+    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s)
+    segs = []
+    for k, samples, p in oof.segments:
+        rec = recordings[k]
+        t = samples / rec.sfreq
+        a, b = float(t[0]), float(t[-1])
+        trials = [tr for tr in trials_of(rec) if a <= tr.onset < b]
+        rest = [(max(a, x), min(b, y)) for x, y in clean_rest_of(rec, grid.settle_s) if min(b, y) > max(a, x)]
+        segs.append((t, p, trials, rest, b - a))
+    points = [(tau, dwell, refr, gate, commit) for tau in grid.taus for dwell in grid.dwells
+              for refr in grid.refractory for gate in grid.rest_gates for commit in grid.commits]
+    out = [_score_policy(segs, oof.fs, grid.reject_ratio * commit, commit, gate, tau, dwell, refr)
+           for tau, dwell, refr, gate, commit in points]
+    fine = [c for c in out if c.false_per_min <= grid.max_false_per_min]
+    best = (max(fine, key=lambda c: (c.directive_accuracy, -c.false_per_min)) if fine
+            else min(out, key=lambda c: (c.false_per_min, -c.directive_accuracy)))
+    return DecisionSearch(best, out)
+
+
+def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,
+                  refr: float) -> PolicyCandidate:
+    """Run the live evidence policy over each held-out segment and pool the outcome counts."""
+    from daemon.decision import EvidencePolicy, Reason
+    from daemon.offline.outcomes import Event, outcomes
+
+    n = correct = false = 0
+    rest_min = 0.0
+    for t, p, trials, rest, dur in segs:
+        pol = EvidencePolicy(fs, tau, reject, commit, dwell, refr, gate)
+        events = []
+        for j in range(len(t)):
+            ok = bool(np.isfinite(p[j, 0]))
+            _, d = pol.step(p[j, :2] if ok else None, float(p[j, 2]) if ok else 0.0,
+                            None if ok else Reason.INVALID_WINDOW, j, None)
+            if d is not None:
+                events.append(Event(float(t[j]), d.side))
+        o = outcomes(events, trials, rest, dur)
+        n += o["n_trials"]
+        correct += o["n_correct"]
+        false += o["n_false_directives"]
+        rest_min += o["clean_rest_min"]
+    return PolicyCandidate(commit, reject, gate, tau, dwell, refr, correct / n if n else 0.0,
+                           false / rest_min if rest_min else float("inf"))
