@@ -11,7 +11,8 @@ from threadpoolctl import threadpool_limits
 from daemon.config.engine import DecisionConfig
 from daemon.model import load_model
 from daemon.offline.datasets import concatenate
-from daemon.offline.evaluation import score, stream_full_speed
+from daemon.offline.evaluation import score, stream_run
+from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
 
 
@@ -26,6 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scored span per cue in s (default: the model's training labelling)")
     parser.add_argument("--threshold", type=float, help="decision threshold (default: the model's)")
     parser.add_argument("--queue", type=int, help="decision queue length (default: the model's)")
+    parser.add_argument("--mode", choices=[m.value for m in OutcomeMode], default=OutcomeMode.SELF_PACED.value,
+                        help="self-paced: directives whenever the policy commits; cued: one per left/right cue "
+                             "(the recording's cues drive decision.mode cued)")
+    parser.add_argument("--policy", choices=["auto", "evidence", "study"],
+                        help="decision policy (default: the model's; auto = evidence with a rest stage)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
 
@@ -43,6 +49,9 @@ def decision_of(args: argparse.Namespace, model) -> DecisionConfig:
         d["threshold"] = args.threshold
     if args.queue is not None:
         d["queue"] = args.queue
+    if getattr(args, "policy", None):
+        d["policy"] = args.policy
+    d["mode"] = "cued" if getattr(args, "mode", "self-paced") == OutcomeMode.CUED else "self_paced"
     return DecisionConfig.model_validate(d)
 
 
@@ -54,10 +63,12 @@ def run(args: argparse.Namespace) -> int:
     eprint(f"evaluating {model.model_id[:19]} on {describe(recordings)}, span {span}")
     bar = progress_bar("stream")
     with threadpool_limits(1):
-        samples, published = stream_full_speed(
-            model, rec, args.chunk, decision, progress=lambda d, t: bar("full speed", d, t))
+        run = stream_run(model, rec, args.chunk, decision, progress=lambda d, t: bar("full speed", d, t))
+    samples, published = run.samples, run.published
     summary = {
         "model_id": model.model_id, "source": rec.source, "chunk": args.chunk,
+        **recording_outcomes(run.events(), rec, args.mode),
+        "policy": run.policy.value,
         **score(samples, rec, span),
         "cue_span": {k: v for k, v in score(samples, rec, (0.0, 0.0)).items()
                      if k in ("sample_accuracy", "decision_accuracy")},
@@ -77,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"sample accuracy {summary['sample_accuracy']:.3f}  decision accuracy "
               f"{summary['decision_accuracy']:.3f}  trials {summary['n_trials']}  "
               f"predictions {summary['n_predictions']}")
+        print(f"{summary['mode']} ({summary['policy']} policy): directive accuracy "
+              f"{summary['directive_accuracy']:.3f}  wrong {summary['directive_wrong_rate']:.3f}  none "
+              f"{summary['directive_none_rate']:.3f}  false directives/min {summary['false_directives_per_min']:.2f}  "
+              f"ITR {summary['itr_bits_per_min']:.2f} bits/min")
         if args.zenoh:
             z = summary["zenoh"]
             print(f"zenoh: sample accuracy {z['sample_accuracy']:.3f} (published at full speed "

@@ -26,7 +26,7 @@ import numpy as np
 
 from daemon.classifier.base import CLASSES
 from daemon.config.engine import DecisionConfig
-from daemon.decision import Directive, cue_kind
+from daemon.decision import Directive, Policy, cue_kind
 from daemon.model import Model
 from daemon.offline.datasets import Recording
 from daemon.offline.labelling import cue_labels
@@ -64,6 +64,7 @@ class Streamed:
     samples: Trace
     published: Trace
     directives: list[Directive]
+    policy: Policy  # the policy the engine resolved (auto -> evidence or study)
 
     def events(self) -> list[Event]:
         """The directives as outcome events (times from the recording's first sample)."""
@@ -143,7 +144,7 @@ def stream_run(
             progress(b, n)
     samples = Trace(np.concatenate(s_seq), np.concatenate(s_p), np.concatenate(s_d)) if s_seq else Trace.empty()
     published = Trace(np.array(p_seq, np.int64), np.array(p_p, float), np.array(p_d, np.int64))
-    return Streamed(samples, published, directives)
+    return Streamed(samples, published, directives, session.engine.policy.policy)
 
 
 def score(trace: Trace, recording: Recording, span: tuple[float, float] = (0.0, 0.0)) -> dict:
