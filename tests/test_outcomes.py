@@ -7,7 +7,14 @@ import pytest
 from daemon.decision import Side
 from daemon.offline.datasets import Event as Ev
 from daemon.offline.datasets import Recording
-from daemon.offline.outcomes import Event, Trial, clean_rest_of, outcomes, recording_outcomes, wolpaw_bits
+from daemon.offline.outcomes import (
+    Event,
+    Trial,
+    clean_rest_of,
+    outcomes,
+    recording_outcomes,
+    wolpaw_bits,
+)
 
 L, R, N = Side.LEFT, Side.RIGHT, Side.NONE
 TRIALS = [Trial(10, 14, L), Trial(20, 24, R), Trial(30, 34, L), Trial(40, 44, R)]

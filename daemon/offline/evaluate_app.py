@@ -12,8 +12,8 @@ from daemon.config.engine import DecisionConfig
 from daemon.model import load_model
 from daemon.offline.datasets import concatenate
 from daemon.offline.evaluation import score, stream_run
-from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
+from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
