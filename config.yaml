@@ -79,8 +79,8 @@ engine:  # signal path and classifier
     dwell_s: null
     # evidence policy: no commit this long after a commit (s); null: the model's, else 3 (float | None; >= 0, <= 600)
     refractory_s: null
-    # cued mode: span after each cue (s) whose evidence answers it (tuple[float, float])
-    cue_span_s: [0.5, 2.0]
+    # cued mode: span after each cue (s) whose evidence answers it; null: the model's (CV at training), else [0.5, 2.0] (tuple[float, float] | None)
+    cue_span_s: null
     # cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this (float; >= 0, <= 10)
     cue_reject: 0.0
   artifact:  # online artifact rejection (potato)

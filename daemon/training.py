@@ -228,10 +228,14 @@ def train_subject(
             if progress:
                 progress("decision levels (out-of-fold)", 0, 1)
             ds = search_decision(recs, engine, shift, policy_grid)
-            engine = engine.model_copy(update={"decision": engine.decision.model_copy(update=ds.best.settings())})
+            engine = engine.model_copy(update={"decision": engine.decision.model_copy(
+                update={**ds.best.settings(), "cue_span_s": ds.cue_span})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
                                                 "cv_false_directives_per_min": ds.best.false_per_min},
-                                       "curve": ds.curve(), "n_candidates": len(ds.candidates)}
+                                       "curve": ds.curve(), "n_candidates": len(ds.candidates),
+                                       "cue_span_s": list(ds.cue_span),
+                                       "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
+                                                     for k, v in ds.cue_spans.items()]}
             if progress:
                 progress("decision levels (out-of-fold)", 1, 1)
         items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]

@@ -83,8 +83,9 @@ class DecisionConfig(Section):
                                   "level this long (s); null: the model's, else 0.25")
     refractory_s: float | None = Field(None, ge=0, le=600, description="evidence policy: no commit this long after "
                                        "a commit (s); null: the model's, else 3")
-    cue_span_s: tuple[float, float] = Field(
-        (0.5, 2.0), description="cued mode: span after each cue (s) whose evidence answers it"
+    cue_span_s: tuple[float, float] | None = Field(
+        None, description="cued mode: span after each cue (s) whose evidence answers it; "
+        "null: the model's (CV at training), else [0.5, 2.0]"
     )
     cue_reject: float = Field(
         0.0, ge=0, le=10, description="cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this"
@@ -94,8 +95,7 @@ class DecisionConfig(Section):
     def _levels_ok(self) -> DecisionConfig:
         if self.reject is not None and self.commit is not None and self.reject > self.commit:
             raise ValueError(f"reject {self.reject} must not exceed commit {self.commit}")
-        a, b = self.cue_span_s
-        if not 0 <= a < b <= 60:
+        if self.cue_span_s is not None and not 0 <= self.cue_span_s[0] < self.cue_span_s[1] <= 60:
             raise ValueError(f"cue_span_s {self.cue_span_s} must satisfy 0 <= start < end <= 60")
         return self
 

@@ -22,17 +22,18 @@ import numpy as np
 
 from daemon.config.engine import DecisionConfig
 from daemon.decision.directive import Directive
-from daemon.decision.evidence import Q_MIN, EvidencePolicy
+from daemon.decision.evidence import EvidencePolicy, logit
 from daemon.decision.stage import DecisionOutput, DecisionStage
 from daemon.decision.vocab import SIDES, Mode, Policy, Reason, Side, cue_kind
 
 MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are dropped (counted)
-LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s")
-DEFAULT_LEVELS = {"tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0}
+LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s")
+DEFAULT_LEVELS = {"tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0,
+                  "cue_span_s": (0.5, 2.0)}
 
 
 def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = None) -> DecisionConfig:
-    """``decision`` with every unset (null) evidence level taken from the model's decision
+    """``decision`` with every unset (null) level and cue span taken from the model's decision
     settings (chosen by CV at training), else from :data:`DEFAULT_LEVELS`."""
     fill = {}
     for k in LEVELS:
@@ -163,8 +164,8 @@ class DecisionPolicy:
             return Directive(side, prob, float(self.stage.votes[s]) / self.stage.q, b - a, position, label, t_cue, t)
         if not valid:
             return none
-        pv = np.clip(np.array(valid), Q_MIN, 1.0 - Q_MIN)
-        llr = float(np.mean(np.log(pv[:, 1]) - np.log(pv[:, 0])))
+        pv = np.array(valid)
+        llr = float(np.mean(logit(pv[:, 1]) - logit(pv[:, 0]))) / 2.0  # mean log(p_right / p_left)
         if abs(llr) < self.config.cue_reject or llr == 0.0:
             return Directive(Side.NONE, None, abs(llr), b - a, position, label, t_cue, t)
         s = int(llr > 0)

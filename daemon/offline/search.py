@@ -278,6 +278,8 @@ class PolicyGrid:
     dwells: tuple[float, ...] = (0.0, 0.25)
     refractory: tuple[float, ...] = (3.0,)
     max_false_per_min: float = 1.5
+    cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0)
+    cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0)
     folds: int = 4
     stride: int = 4
     settle_s: float = 2.0
@@ -303,6 +305,8 @@ class PolicyCandidate:
 class DecisionSearch:
     best: PolicyCandidate
     candidates: list[PolicyCandidate]
+    cue_span: tuple[float, float] = (0.5, 2.0)  # cued mode's span, chosen by CV accuracy
+    cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy
 
     def curve(self) -> list[dict]:
         """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
@@ -396,10 +400,12 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
               for refr in grid.refractory for gate in grid.rest_gates for commit in grid.commits]
     out = [_score_policy(segs, oof.fs, grid.reject_ratio * commit, commit, gate, tau, dwell, refr)
            for tau, dwell, refr, gate, commit in points]
+    spans = {(a, b): _score_cued(segs, (a, b)) for a in grid.cue_starts for b in grid.cue_ends if b > a}
+    cue_span = max(spans, key=lambda s: (spans[s], -s[1], -s[0]))  # ties: the earlier answer
     fine = [c for c in out if c.false_per_min <= grid.max_false_per_min]
     best = (max(fine, key=lambda c: (c.directive_accuracy, -c.false_per_min)) if fine
             else min(out, key=lambda c: (c.false_per_min, -c.directive_accuracy)))
-    return DecisionSearch(best, out)
+    return DecisionSearch(best, out, cue_span, spans)
 
 
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,
@@ -426,3 +432,19 @@ def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: flo
         rest_min += o["clean_rest_min"]
     return PolicyCandidate(commit, reject, gate, tau, dwell, refr, correct / n if n else 0.0,
                            false / rest_min if rest_min else float("inf"))
+
+
+def _score_cued(segs: list, span: tuple[float, float]) -> float:
+    """Cued-mode accuracy of a span: per trial, the sign of the mean log(p_right / p_left) of
+    its windows in the span (the live rule of :class:`daemon.decision.DecisionPolicy`)."""
+    from daemon.decision.evidence import logit
+
+    n = correct = 0
+    for t, p, trials, _, _ in segs:
+        for tr in trials:
+            m = (t >= tr.onset + span[0]) & (t <= tr.onset + span[1]) & np.isfinite(p[:, 0])
+            n += 1
+            if m.any():
+                llr = float(np.mean(logit(p[m, 1]) - logit(p[m, 0])))
+                correct += int(llr != 0 and (llr > 0) == (tr.side == "right"))
+    return correct / n if n else 0.0
