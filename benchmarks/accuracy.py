@@ -12,7 +12,10 @@ windows, all 64 channels, every 8th window) and labelled on the cue span:
 
 Every method is scored on run 11 on the cue span (windows whose newest sample is between the
 cue and the end of the task); intentd also reports its own span (the labelling it chose) and
-decision-level accuracy. Prints one JSON object per subject, then the means.
+decision-level accuracy, and the outcome metrics (:mod:`daemon.offline.outcomes`) of its
+directives in both modes (``outcomes_self_paced``, ``outcomes_cued``); ``--no-rest`` trains
+today's binary model (study policy) instead of the two-stage model with a rest stage.
+Prints one JSON object per subject, then the means.
 
 Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4]``
 """
@@ -31,19 +34,31 @@ from threadpoolctl import threadpool_limits
 from daemon.config import parse_config
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
-from daemon.offline.evaluation import score, stream_full_speed
+from daemon.offline.evaluation import score, stream_run
+from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.training import train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def one_subject(subject: int, data: Path) -> dict:
+OUTCOME_KEYS = ("directive_accuracy", "directive_wrong_rate", "directive_none_rate", "directive_latency_s_median",
+                "false_directives_per_min", "itr_bits_per_min")
+
+
+def one_subject(subject: int, data: Path, rest: bool = True) -> dict:
     train = load_eegmmidb(subject, [3, 7], data)
     test = load_eegmmidb(subject, [11], data)[0]
     engine = parse_config({}, {}).engine
-    st = train_subject(train, engine, provenance={"dataset": "eegmmidb", "subject": subject, "runs": "3,7"})
+    st = train_subject(train, engine, provenance={"dataset": "eegmmidb", "subject": subject, "runs": "3,7"},
+                       rest=rest)
     model = st.result.model
-    samples, _ = stream_full_speed(model, test, chunk=16)
+    run = stream_run(model, test, chunk=16)
+    samples = run.samples
+    cued = model.engine.decision.model_copy(update={"mode": "cued"})
+    outcomes = {
+        "self_paced": recording_outcomes(run.events(), test, OutcomeMode.SELF_PACED),
+        "cued": recording_outcomes(stream_run(model, test, 16, cued).events(), test, OutcomeMode.CUED),
+    }
     lab = model.provenance["labelling"]
     own = score(samples, test, (lab["pre_s"], lab["post_s"]))
     cue = score(samples, test, (0.0, 0.0))
@@ -61,6 +76,10 @@ def one_subject(subject: int, data: Path) -> dict:
             "train_seconds": st.seconds,
             "chosen": best,
             "n_support_vectors": int(model.params["support_vectors"].shape[0]),
+            "policy": run.policy.value,
+            "decision_levels": model.engine.decision.model_dump(
+                include={"tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s"}),
+            **{f"outcomes_{m}": {k: o[k] for k in OUTCOME_KEYS} for m, o in outcomes.items()},
         },
         "baselines_cue_span": evaluate_baselines(train, [test]),
     }
@@ -70,12 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
     p.add_argument("--subjects", default="1,2,3,4")
+    p.add_argument("--no-rest", action="store_true", help="train binary models (no rest stage): today's pipeline")
     args = p.parse_args(argv)
     rows = []
     with threadpool_limits(1):
         for s in (int(v) for v in args.subjects.split(",")):
             t0 = time.perf_counter()
-            row = one_subject(s, args.data_path)
+            row = one_subject(s, args.data_path, rest=not args.no_rest)
             row["seconds_total"] = time.perf_counter() - t0
             print(json.dumps(row), flush=True)
             rows.append(row)
@@ -85,11 +105,18 @@ def main(argv: list[str] | None = None) -> int:
         "intentd_sample_accuracy": float(np.mean([r["intentd"]["sample_accuracy"] for r in rows])),
         "intentd_decision_accuracy": float(np.mean([r["intentd"]["decision_accuracy"] for r in rows])),
         "intentd_train_seconds": float(np.mean([r["intentd"]["train_seconds"] for r in rows])),
+        **{f"intentd_{m}_{k}": _mean([r["intentd"][f"outcomes_{m}"][k] for r in rows])
+           for m in ("self_paced", "cued") for k in OUTCOME_KEYS},
         **{f"{k}_cue_span": float(np.mean([r["baselines_cue_span"][k] for r in rows]))
            for k in rows[0]["baselines_cue_span"]},
     }
     print(json.dumps({"mean": mean}), flush=True)
     return 0
+
+
+def _mean(values: list) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
 
 
 if __name__ == "__main__":

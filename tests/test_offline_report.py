@@ -3,6 +3,7 @@ full `intentd report` on real EEGMMIDB."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -84,8 +85,13 @@ def test_report_on_real_data(tmp_path: Path) -> None:
                            str(DATA), "--out", str(out), "--quick", "--stride", "48"], capture_output=True, text=True, timeout=3000)
     assert proc.returncode == 0, proc.stderr
     for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
-                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
+                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png",
+                 "operating_curve.png"):
         assert (out / name).stat().st_size > 0
+    curve = json.loads((out / "report.json").read_text())["operating_curve"]["S001"]
+    assert len(curve) == 7 and all(0 <= q["directive_accuracy"] <= 1 for q in curve)
+    # a higher commit level never makes more false directives in this sweep's lowest vs highest level
+    assert curve[-1]["false_directives_per_min"] <= curve[0]["false_directives_per_min"]
     assert "S001 [" in proc.stderr  # progress bar
 
 

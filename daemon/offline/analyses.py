@@ -172,3 +172,50 @@ def _nanmean(a: np.ndarray) -> np.ndarray:
     n = np.isfinite(a).sum(axis=0)
     s = np.where(np.isfinite(a), a, 0.0).sum(axis=0)
     return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+# -- issue 12: the rejection/commit operating curve -------------------------------------------
+
+COMMIT_LEVELS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+
+
+def stream_probabilities(model, recording, chunk: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, [p_left, p_right], p_rest) of every output of the live engine over a recording."""
+    from daemon.engine import StreamEngine
+
+    eng = StreamEngine(model, recording.sfreq)
+    outs = [eng.process(recording.data[a : a + chunk]) for a in range(0, recording.n_samples, chunk)]
+    t = np.concatenate([o.t for o in outs])
+    p = np.concatenate([o.proba for o in outs])
+    pr = np.concatenate([o.p_rest if o.p_rest is not None else np.zeros(o.n) for o in outs])
+    return t, p, pr
+
+
+def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, reject_ratio: float = 0.3,
+                    chunk: int = 16) -> list[dict]:
+    """Self-paced directive accuracy and false directives per minute for each commit level.
+
+    The recording streams once through the live engine; the evidence policy (the live code,
+    the model's other levels) then replays its probabilities at each commit level, with the
+    rejection level at ``reject_ratio`` x commit (as the training's search).
+    """
+    from daemon.decision import EvidencePolicy, Reason, effective
+    from daemon.offline.outcomes import Event, recording_outcomes
+
+    t, p, pr = stream_probabilities(model, recording, chunk)
+    d = effective(model.engine.decision)
+    out = []
+    for c in commits:
+        pol = EvidencePolicy(model.engine.dsp.sfreq, d.tau_s, reject_ratio * c, c, d.dwell_s, d.refractory_s,
+                             d.rest_gate)
+        events = []
+        for i in range(len(t)):
+            ok = bool(np.isfinite(p[i, 0]))
+            _, dv = pol.step(p[i] if ok else None, float(pr[i]) if ok else 0.0,
+                             None if ok else Reason.INVALID_WINDOW, i, None)
+            if dv is not None:
+                events.append(Event(float(t[i]), dv.side))
+        o = recording_outcomes(events, recording)
+        out.append({"commit": float(c), "directive_accuracy": o["directive_accuracy"],
+                    "false_directives_per_min": o["false_directives_per_min"]})
+    return out

@@ -22,6 +22,7 @@ from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import stream_full_speed
 from daemon.offline.inputs import DEFAULT_DATA_PATH, eprint, parse_runs, progress_bar
+from daemon.offline.labelling import REST_SETTLE_S
 from daemon.offline.regions import CHANNEL_SETS, REGIONS
 from daemon.training import calibration_blocks, fit_model, labelled_from_cues
 
@@ -103,6 +104,23 @@ def curve_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) -> 
     plt.close(fig)
 
 
+def operating_plot(curves: dict[str, list[dict]], path: Path) -> None:
+    plt = _plot_setup()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for name, pts in curves.items():
+        ax.plot([q["false_directives_per_min"] for q in pts], [q["directive_accuracy"] for q in pts],
+                marker="o", lw=1, label=name)
+    ax.axvline(2.0, color="grey", ls="--", lw=1)
+    ax.set_xlabel("false directives per minute of clean rest")
+    ax.set_ylabel("directive accuracy")
+    ax.set_ylim(0, 1)
+    ax.set_title("Rejection/commit operating curve (self-paced, evidence policy)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def md_table(header: list[str], rows: list[list]) -> str:
     fmt = [f"{v:.3f}" if isinstance(v, float) else str(v) for row in rows for v in row]
     cells = [fmt[i : i + len(header)] for i in range(0, len(fmt), len(header))]
@@ -165,6 +183,12 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
         samples, _ = stream_full_speed(model, rec)
         curves.append(analyses.probability_curve(samples.p_right, samples.seq, rec))
     res["curve"] = (curves[0][0], np.nanmean(np.array([c[1] for c in curves]), axis=0))
+    # Operating curve (issue 12): the same setting with a rest stage, the evidence policy's
+    # commit level swept on the first test run.
+    items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5, REST_SETTLE_S)) for r in train]
+    if any((it.labels == 2).any() for it in items):
+        rest_model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
+        res["operating"] = analyses.operating_curve(rest_model, select(test[0], chans))
     return res
 
 
@@ -197,6 +221,9 @@ def run(args: argparse.Namespace) -> int:
     bar_plot(regions, "Channel subsets", out / "regions.png")
     bar_plot(base_acc, "intentd vs baselines", out / "baselines.png")
     curve_plot({f"S{r['subject']:03d}": r["curve"] for r in results}, out / "fig4_probability.png")
+    operating = {f"S{r['subject']:03d}": r["operating"] for r in results if "operating" in r}
+    if operating:
+        operating_plot(operating, out / "operating_curve.png")
     subj = ", ".join(f"S{s:03d}" for s in subjects)
     md = [
         "# intentd offline report",
@@ -223,11 +250,22 @@ def run(args: argparse.Namespace) -> int:
         "Streamed through the daemon's per-stream code (StreamSession) at full speed.",
         "![Fig. 4](fig4_probability.png)",
     ]
+    if operating:
+        md += [
+            "## Operating curve: directive accuracy vs false directives per minute",
+            "Self-paced directives of the evidence policy (two-stage model with a rest stage) on the first "
+            "test run, the commit level swept (rejection level 0.3 x commit); one point per level.",
+            md_table(["subject", "commit", "directive accuracy", "false/min"],
+                     [[name, q["commit"], q["directive_accuracy"], q["false_directives_per_min"]]
+                      for name, pts in operating.items() for q in pts]),
+            "![operating curve](operating_curve.png)",
+        ]
     text = "\n\n".join(md) + "\n"
     (out / "report.md").write_text(text)
     (out / "report.html").write_text(html_of(text))
     summary = {"subjects": subjects, "grid": {f"{w}x{b[0]:g}-{b[1]:g}": v for (w, b), v in grid.items()},
-               "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc}
+               "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc,
+               "operating_curve": operating}
     (out / "report.json").write_text(json.dumps(summary, indent=2))
     eprint(f"wrote {out / 'report.md'} and {out / 'report.html'}")
     return 0
