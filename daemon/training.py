@@ -204,7 +204,7 @@ def train_subject(
 
     from daemon.offline.labelling import REST_SETTLE_S
     from daemon.offline.regions import CHANNEL_SETS, select
-    from daemon.offline.search import search, search_decision
+    from daemon.offline.search import compare_rest_structures, search, search_decision
 
     t0 = time.perf_counter()
     found = search(recordings, base, space, progress=progress)
@@ -227,6 +227,7 @@ def train_subject(
         if with_rest:
             if progress:
                 progress("decision levels (out-of-fold)", 0, 1)
+            prov["rest_structure_cv"] = compare_rest_structures(recs, engine, shift)
             ds = search_decision(recs, engine, shift, policy_grid)
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
                 update={**ds.best.settings(), "cue_span_s": ds.cue_span})})

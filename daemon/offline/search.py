@@ -448,3 +448,47 @@ def _score_cued(segs: list, span: tuple[float, float]) -> float:
                 llr = float(np.mean(logit(p[m, 1]) - logit(p[m, 0])))
                 correct += int(llr != 0 and (llr > 0) == (tr.side == "right"))
     return correct / n if n else 0.0
+
+
+def compare_rest_structures(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4,
+                            stride: int = 16, settle_s: float = 2.0) -> dict[str, float]:
+    """Grouped-CV balanced accuracy (left / right / rest) of a 3-class SVM and of two stages
+    (rest-vs-intention, then left/right) on the same tangent vectors, C and gamma.
+
+    Folds hold out blocks of consecutive trials and rest periods (:func:`trial_blocks`);
+    predictions are the SVMs' own (no calibration), so both structures are compared as classifiers.
+    """
+    from sklearn.metrics import balanced_accuracy_score
+
+    w = all_windows(recordings, engine, stride)
+    y = np.full(len(w.sample), -1, dtype=np.int64)
+    g = np.full(len(w.sample), -1, dtype=np.int64)
+    offset = 0
+    for k, rec in enumerate(recordings):
+        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
+        m = w.recording == k
+        y[m] = lab[w.sample[m]]
+        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
+        offset += int(tri.max(initial=-1)) + 1
+    keep = y >= 0
+    covs, y, g = w.covs[keep], y[keep], g[keep]
+    x, _ = features(covs, "tangent", TangentSpace(mean_riemann(covs)))
+    gamma = engine.classifier.gamma
+    gamma = 1.0 / (x.shape[1] * x.var()) if gamma == "scale" else float(gamma)
+    c = engine.classifier.C
+    blocks = trial_blocks(g, folds)
+    pred3, pred2, truth = [], [], []
+    for b in range(folds):
+        tr, te = np.flatnonzero(blocks != b), np.flatnonzero(blocks == b)
+        if len(te) == 0 or len(np.unique(y[tr])) < 3:
+            continue
+        k_tr, k_te = np.exp(-gamma * _sq_dists(x[tr], x[tr])), np.exp(-gamma * _sq_dists(x[te], x[tr]))
+        pred3.append(SVC(kernel="precomputed", C=c).fit(k_tr, y[tr]).predict(k_te))
+        rest = SVC(kernel="precomputed", C=c).fit(k_tr, (y[tr] == 2).astype(int)).predict(k_te)
+        it = np.flatnonzero(y[tr] < 2)
+        lr = SVC(kernel="precomputed", C=c).fit(k_tr[np.ix_(it, it)], y[tr][it]).predict(k_te[:, it])
+        pred2.append(np.where(rest == 1, 2, lr))
+        truth.append(y[te])
+    t = np.concatenate(truth)
+    return {"three_class": float(balanced_accuracy_score(t, np.concatenate(pred3))),
+            "two_stage": float(balanced_accuracy_score(t, np.concatenate(pred2)))}

@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="RBF gamma as multiples of 1/(n_features var X)")
     parser.add_argument("--folds", type=int, default=d.folds, help="CV folds (blocks of trials)")
     parser.add_argument("--stride", type=int, default=d.stride, help="window stride of the search")
+    parser.add_argument("--no-rest", action="store_true",
+                        help="binary model (no rest stage, study policy) even when the data has rest events")
 
 
 def space_of(args: argparse.Namespace) -> SearchSpace:
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     prov = {"dataset": args.dataset, "subject": recordings[0].subject, "source": describe(recordings),
             "runs": args.runs if args.dataset == "eegmmidb" else None}
     with threadpool_limits(1):
-        st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"))
+        st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest)
     model_id = save_model(st.result.model, args.out)
     best = st.search.table()[0]
     report = {
@@ -76,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
         "n_support_vectors": int(st.result.model.params.get("support_vectors", [[]]).shape[0])
         if "support_vectors" in st.result.model.params else None,
         "grid": st.search.table(),
+        # issue 12: 3-class vs two stages (grouped CV) and the decision levels chosen by CV
+        **{k: st.result.model.provenance[k] for k in ("rest_structure_cv", "decision_search")
+           if k in st.result.model.provenance},
     }
     out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")
     out.write_text(json.dumps(report, indent=2))
