@@ -76,3 +76,29 @@ def test_search_finds_the_informative_band() -> None:
     assert result.best.score > 0.85
     worst = min(c.score for c in result.candidates)
     assert worst < 0.75  # 20-40 Hz holds no class information
+
+
+def with_rest(rec: Recording) -> Recording:
+    """The same run with a rest event in every gap before a trial (as EEGMMIDB's T0)."""
+    rest = int(4 * FS)
+    events = [Event(e.onset - rest, rest, "rest") for e in rec.events] + list(rec.events)
+    return Recording(rec.data, rec.sfreq, rec.channels, sorted(events, key=lambda e: e.onset), rec.subject, rec.source)
+
+
+def test_decision_search_holds_out_every_window_once_and_finds_working_levels() -> None:
+    from daemon.offline.search import PolicyGrid, all_windows, out_of_fold, search_decision
+
+    recs = [with_rest(synthetic_run(n_trials=12, seed=5)), with_rest(synthetic_run(n_trials=12, seed=6))]
+    engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
+    oof = out_of_fold(recs, engine, shift=0.5, folds=3, stride=8)
+    # Only the given (training) recordings are seen, and each of their windows is held out once.
+    held = sorted((k, int(s)) for k, samples, _ in oof.segments for s in samples)
+    w = all_windows(recs, engine, 8)
+    assert held == sorted(zip(w.recording.tolist(), w.sample.tolist(), strict=True))
+    grid = PolicyGrid(commits=(0.5, 1.0), rest_gates=(10.0, 0.0), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    found = search_decision(recs, engine, 0.5, grid, oof=oof)
+    assert len(found.candidates) == 4 and len(found.curve()) == 2
+    # An easy rhythm: the chosen levels make few false directives and catch most trials.
+    assert found.best.false_per_min <= grid.max_false_per_min
+    assert found.best.directive_accuracy > 0.7
+    assert found.cue_spans[found.cue_span] > 0.8
