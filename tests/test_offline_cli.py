@@ -41,6 +41,17 @@ def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFi
     assert summary["sample_accuracy"] > 0.9 and summary["decision_accuracy"] > 0.9
     assert summary["published"]["n_outputs"] == -(-synthetic(3).n_samples // 32)
     assert "stream [" in captured.err
+    # Outcome metrics (issue 12): a binary model gets the study policy; both modes report the keys.
+    assert summary["mode"] == "self-paced" and summary["policy"] == "study"
+    assert summary["n_trials"] == 12
+    assert main(["evaluate", "--model", str(model), "--dataset", "recording", "--file", str(files[2]),
+                 "--json", "--chunk", "32", "--mode", "cued"]) == 0
+    cued = json.loads(capsys.readouterr().out)
+    assert cued["mode"] == "cued" and cued["n_directives"] == 12  # one per cue
+    for key in ("directive_accuracy", "directive_wrong_rate", "directive_none_rate", "directive_latency_s_median",
+                "false_directives_per_min", "itr_bits_per_min"):
+        assert key in cued and key in summary
+    assert cued["directive_accuracy"] > 0.8
 
 
 def test_unknown_run_is_refused(tmp_path: Path) -> None:
