@@ -123,3 +123,16 @@ def test_self_paced_study_directives_on_label_change():
         dirs.extend(r.directives)
     runs = sum(1 for i, lab in enumerate(labels) if lab != "none" and (i == 0 or labels[i - 1] != lab))
     assert len(dirs) == runs > 0
+
+
+def test_output_times_follow_t0_or_count_input_samples():
+    model = tiny_model("svm")
+    x = synthetic(n_trials=2, seed=1).data[:800]
+    offline, live = StreamEngine(model, 160.0), StreamEngine(model, 160.0)
+    assert not offline.cue("left", 1.0)  # self-paced: markers are no cues
+    for a in range(0, 800, 50):
+        r = offline.process(x[a : a + 50])
+        np.testing.assert_allclose(r.t, (a + r.index) / 160.0, rtol=0, atol=1e-12)
+        s = live.process(x[a : a + 50], t0=1000.0 + a / 160.0)
+        np.testing.assert_allclose(s.t, 1000.0 + (a + s.index) / 160.0, rtol=0, atol=1e-9)
+        assert [d.side for d in s.directives] == [d.side for d in r.directives]
