@@ -63,6 +63,41 @@ class DecisionConfig(Section):
         0.5, ge=0.5, lt=1.0, description="fraction of the queue a label must exceed to win the vote"
     )
     publish_every: int = Field(1, ge=1, le=1000, description="publish a decision every N chunks")
+    policy: Literal["auto", "evidence", "study"] = Field(
+        "auto", description="directives from: evidence accumulation, the study's threshold + queue + majority, "
+        "or auto (evidence for a model with a rest stage, study for a binary model); see docs/decision.md"
+    )
+    mode: Literal["self_paced", "cued"] = Field(
+        "self_paced", description="self_paced: a directive per commit; cued: exactly one directive per cue marker"
+    )
+    # Evidence levels: null = the model's own (chosen by CV at training), else the built-in default.
+    tau_s: float | None = Field(None, gt=0, le=60, description="evidence policy: time constant of the leaky "
+                                "evidence (s); null: the model's (CV at training), else 0.5")
+    reject: float | None = Field(None, ge=0, le=10, description="evidence policy: rejection level (log-odds), "
+                                 "below it a side re-arms and its rise ends; null: the model's, else 0.2")
+    commit: float | None = Field(None, ge=0, le=10, description="evidence policy: commit level (log-odds); "
+                                 "null: the model's, else 1")
+    rest_gate: float | None = Field(None, ge=-10, le=10, description="evidence policy: commit only while the rest "
+                                    "evidence (log-odds of p_rest) is at most this; null: the model's, else 10 (off)")
+    dwell_s: float | None = Field(None, ge=0, le=10, description="evidence policy: evidence must hold the commit "
+                                  "level this long (s); null: the model's, else 0.25")
+    refractory_s: float | None = Field(None, ge=0, le=600, description="evidence policy: no commit this long after "
+                                       "a commit (s); null: the model's, else 3")
+    cue_span_s: tuple[float, float] | None = Field(
+        None, description="cued mode: span after each cue (s) whose evidence answers it; "
+        "null: the model's (CV at training), else [0.5, 2.0]"
+    )
+    cue_reject: float = Field(
+        0.0, ge=0, le=10, description="cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this"
+    )
+
+    @model_validator(mode="after")
+    def _levels_ok(self) -> DecisionConfig:
+        if self.reject is not None and self.commit is not None and self.reject > self.commit:
+            raise ValueError(f"reject {self.reject} must not exceed commit {self.commit}")
+        if self.cue_span_s is not None and not 0 <= self.cue_span_s[0] < self.cue_span_s[1] <= 60:
+            raise ValueError(f"cue_span_s {self.cue_span_s} must satisfy 0 <= start < end <= 60")
+        return self
 
 
 class EngineConfig(Section):
