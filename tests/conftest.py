@@ -1,7 +1,10 @@
-"""Shared fixtures: the real EEG of ../shared/data (skips cleanly when absent), free ports."""
+"""Shared fixtures: the real EEG of ../shared/data (skips cleanly when absent), free ports,
+and whether offscreen rendering's system library is installed."""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import socket
 import time
 from collections.abc import Iterator
@@ -27,7 +30,25 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def osmesa_missing() -> str | None:
+    """Why MuJoCo's software renderer (``MUJOCO_GL=osmesa``) cannot run here, or None.
+
+    Only the absence of the system library counts (found nowhere, or a file the dynamic loader
+    refuses): the same lookup PyOpenGL makes. Any other rendering failure is a real crash and
+    must fail the test that meets it, not skip it.
+    """
+    name = ctypes.util.find_library("OSMesa")
+    if name is None:
+        return "libOSMesa is not installed (apt-get install libosmesa6)"
+    try:
+        ctypes.CDLL(name)
+    except OSError as exc:
+        return f"libOSMesa cannot be loaded ({exc}; apt-get install libosmesa6)"
+    return None
+
+
 def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for a test's own Zenoh router)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])

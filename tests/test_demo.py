@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from tests.conftest import osmesa_missing
+
 
 @pytest.mark.slow
 def test_demo_runs_and_is_better_than_chance(tmp_path):
@@ -23,6 +25,10 @@ def test_demo_runs_and_is_better_than_chance(tmp_path):
     assert summary["latency_ms_p50"] is not None and summary["fetches"] >= 1
     assert summary["daemon_status"]["samples_dropped"] == {}
     assert (out / "probabilities.png").stat().st_size > 10_000
+    assert json.loads(proc.stdout)["trials"] == summary["trials"]
+    if env["MUJOCO_GL"] == "osmesa" and (missing := osmesa_missing()):
+        # The demo ran and said why the video is missing; only the GIF goes unchecked.
+        assert "libosmesa6" in summary["video_error"] and not (out / "robot.gif").exists()
+        pytest.skip(f"robot.gif not checked: {missing}")
     assert "video_error" not in summary, summary.get("video_error")
     assert (out / "robot.gif").stat().st_size > 100_000
-    assert json.loads(proc.stdout)["trials"] == summary["trials"]

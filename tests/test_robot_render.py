@@ -1,4 +1,8 @@
-"""Offscreen rendering (real OSMesa/EGL) and the one-command demo."""
+"""Offscreen rendering (real OSMesa) and the one-command demo.
+
+Without libOSMesa the rendering tests skip and say what to install (tests.conftest.osmesa_missing
+checks for the library itself); with it, any failure is a failure.
+"""
 
 from __future__ import annotations
 
@@ -12,18 +16,20 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from tests.conftest import osmesa_missing
+
 ROOT = Path(__file__).resolve().parents[1]
 
 RENDER_SCRIPT = r"""
 import os, sys
-os.environ["MUJOCO_GL"] = sys.argv[1]
+os.environ["MUJOCO_GL"] = "osmesa"
 from pathlib import Path
 from adapters.robot.demo import make_decision
 from adapters.robot.render import FrameRecorder
 from adapters.robot.sim import RobotSim
 from daemon.config import RobotConfig
 
-out = Path(sys.argv[2])
+out = Path(sys.argv[1])
 sim = RobotSim(RobotConfig(require_liveliness=False))
 rec = FrameRecorder(sim.model, 160, 120, fps=5.0)
 sim.handle_decision(make_decision("left", sim.wall_clock(), 1).encode())
@@ -32,11 +38,6 @@ for k in range(int(1.0 / sim.dt)):
         sim.handle_decision(make_decision("left", sim.wall_clock(), k).encode())
     sim.tick()
     rec.capture(sim.data)
-try:
-    rec.render()
-except Exception as exc:  # no GL backend on this machine
-    print(f"NOGL {type(exc).__name__}: {exc}")
-    sys.exit(3)
 rec.save(out / "run.gif")
 rec.save(out / "frames")
 plain = FrameRecorder(sim.model, 160, 120, fps=5.0, antialias=0)
@@ -55,19 +56,13 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 def test_renders_frames_offscreen(tmp_path):
-    reasons = []
-    for backend in ("osmesa", "egl"):
-        proc = subprocess.run(
-            [sys.executable, "-c", RENDER_SCRIPT, backend, str(tmp_path)],
-            capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT,
-        )
-        if proc.returncode == 0:
-            break
-        if proc.returncode != 3:
-            pytest.fail(f"rendering with {backend} crashed:\n{proc.stdout}\n{proc.stderr}")
-        reasons.append(f"{backend}: {proc.stdout.strip()}")
-    else:
-        pytest.skip("no GL backend can be created (install libosmesa6 or libegl1): " + "; ".join(reasons))
+    if reason := osmesa_missing():
+        pytest.skip(reason)
+    proc = subprocess.run(
+        [sys.executable, "-c", RENDER_SCRIPT, str(tmp_path)],
+        capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT,
+    )
+    assert proc.returncode == 0, f"rendering with OSMesa failed:\n{proc.stdout}\n{proc.stderr}"
     *_, aa, count = proc.stdout.strip().splitlines()
     n = int(count)
     assert n == 5
@@ -103,6 +98,8 @@ def test_demo_cli_refuses_bad_sides(capsys):
 @pytest.mark.slow
 def test_one_command_left_right_recording(tmp_path):
     """The README command, at a small frame size to keep CI time down."""
+    if reason := osmesa_missing():
+        pytest.skip(reason)
     out = tmp_path / "fetch.gif"
     env = _env(
         MUJOCO_GL="osmesa",
@@ -115,8 +112,6 @@ def test_one_command_left_right_recording(tmp_path):
          "--log-level", "warning"],
         capture_output=True, text=True, timeout=600, env=env, cwd=ROOT,
     )
-    if proc.returncode != 0 and "gl" in proc.stderr.lower() and not out.exists():
-        pytest.skip(f"no GL backend: {proc.stderr.strip().splitlines()[-1]}")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert [(f["side"], f["outcome"]) for f in summary["fetches"]] == [("left", "delivered"), ("right", "delivered")]
