@@ -3,8 +3,11 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from daemon.classifier import fit_classifier, make_evaluator
-from daemon.config import ClassifierConfig
+from daemon.config import ClassifierConfig, parse_config
 from daemon.engine import StreamEngine, batch_covariances, features
+from daemon.features import TangentSpace
+from daemon.offline.regions import CHANNEL_SETS, resolve
+from daemon.training import LabelledData, fit_model, windows_of
 from tests.engine_fixtures import labelled, recording, trained
 
 
@@ -55,7 +58,7 @@ def test_live_path_probabilities_equal_predict_proba_on_real_data(shared_data, k
 
 
 @pytest.mark.realdata
-def test_trained_svm_is_better_than_chance_within_run(shared_data):
+def test_trained_svm_windows_and_parameters(shared_data):
     res = trained(shared_data, "svm")
     ws = res.windows
     assert ws.covs.shape[1:] == (64, 64)
@@ -63,6 +66,27 @@ def test_trained_svm_is_better_than_chance_within_run(shared_data):
     assert res.model.params["support_vectors"].shape[1] == 64 * 65 // 2
     lab = labelled(recording(shared_data, 1, 3))
     assert len(np.unique(ws.groups)) == len(np.unique(lab.trials[lab.trials >= 0]))
+
+
+def _sensorimotor(lab: LabelledData) -> LabelledData:
+    names = resolve(lab.channels, CHANNEL_SETS["sensorimotor"])
+    idx = [list(lab.channels).index(c) for c in names]
+    return LabelledData(lab.data[:, idx], lab.sfreq, names, lab.labels, lab.trials)
+
+
+@pytest.mark.realdata
+def test_trained_svm_is_better_than_chance_on_another_run(shared_data):
+    """S001: trained on run 3, scored on every 16th window of run 7 (same task, minutes later),
+    with the sensorimotor strip and the mu/beta band (8-30 Hz) fixed beforehand. Measured 0.74
+    (615 windows); chance is 0.5. The 64-channel 5-15 Hz default stays near chance on this pair."""
+    eng = parse_config({"engine": {"dsp": {"band": [8.0, 30.0]}, "features": {"train_stride": 16}}}, {}).engine
+    with threadpool_limits(1):
+        res = fit_model([_sensorimotor(labelled(recording(shared_data, 1, 3)))], eng)
+        held_out = windows_of([_sensorimotor(labelled(recording(shared_data, 1, 7)))], eng)
+        x, valid = features(held_out.covs, "tangent", TangentSpace(res.model.reference))
+        predicted = make_evaluator("svm", res.model.params).predict_proba(x).argmax(axis=1)
+    assert valid.all() and len(held_out.y) > 500
+    assert np.mean(predicted == held_out.y) > 0.65
 
 
 @pytest.mark.realdata

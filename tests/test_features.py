@@ -91,16 +91,19 @@ def test_drift_control_matters_without_refresh():
     assert np.abs(c2[-1] - window_covariance(x[-64:])).max() < drift
 
 
-def test_upper_matches_pyriemann_order_and_weights():
+def test_upper_and_tangent_space_match_pyriemann():
     rng = np.random.default_rng(1)
-    a = rng.standard_normal((5, 5))
-    m = a @ a.T + 5 * np.eye(5)
-    ts = PyriemannTangentSpace(metric="riemann").fit(m[None])
+    a = rng.standard_normal((12, 5, 5))
+    m = a @ a.transpose(0, 2, 1) + 5 * np.eye(5)
     from pyriemann.geometry.tangentspace import upper as pr_upper
 
-    np.testing.assert_allclose(upper(m[None]), pr_upper(m[None]))
-    np.testing.assert_allclose(unupper(upper(m[None]), 5)[0], m)
-    assert ts.transform(m[None]).shape == (1, 15)
+    np.testing.assert_allclose(upper(m), pr_upper(m))
+    np.testing.assert_allclose(unupper(upper(m), 5), m)
+    # Our projection at pyriemann's reference gives pyriemann's tangent vectors.
+    pts = PyriemannTangentSpace(metric="riemann").fit(m[:8])
+    ours, valid = TangentSpace(pts.reference_).transform(m[8:])
+    assert valid.all()
+    np.testing.assert_allclose(ours, pts.transform(m[8:]), rtol=1e-10, atol=1e-12)
 
 
 def test_regularization():
@@ -109,7 +112,7 @@ def test_regularization():
     np.testing.assert_allclose(np.diag(r), [1.001, 2.001, 0.001])
     s = regularize(c[None], "shrinkage", 0.0, 0.5)[0]
     np.testing.assert_allclose(np.diag(s), [1.0, 1.5, 0.5])
-    assert regularize(c[None], "none", 1.0, 1.0)[0] is not None
+    np.testing.assert_array_equal(regularize(c[None], "none", 1.0, 1.0)[0], c)  # untouched
 
 
 def test_degenerate_windows_are_flagged_not_raised():
