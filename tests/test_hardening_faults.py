@@ -87,7 +87,8 @@ def test_router_restart_daemon_and_robot_reconnect(tmp_path):
             out["first_decision_after_restart_s"] = round(time.monotonic() - t_up, 3)
             await wait_until(lambda: sim.halt is None and moving(adapter), 15, "the arm to resume")
             out["robot_resumed_after_restart_s"] = round(time.monotonic() - t_up, 3)
-            await asyncio.sleep(0.3)
+            await wait_until(lambda: any(d["reason"] != "warmup" for d in decisions.items[n_before:]), 15,
+                             "a decision from post-outage data (after the warm-up)")
             out["after"] = decisions.items[n_before:]
             out["i_kill"] = i_kill
             sess = svc.streams["s1"].session
@@ -132,7 +133,9 @@ def test_router_restart_daemon_and_robot_reconnect(tmp_path):
     # No decision from stale data: the window refills from post-outage samples first.
     assert after[0]["reason"] == "warmup" and after[0]["p_left"] is None
     assert out["gaps"] >= 1 and out["dropped"]["gap"] > 0
-    assert any(d["reason"] != "warmup" for d in after) or len(after) < 30
+    real = next(i for i, d in enumerate(after) if d["reason"] != "warmup")
+    assert after[real]["p_left"] is not None  # scored, once the window holds only new samples
+    assert all(d["reason"] == "warmup" for d in after[:real])
 
 
 def test_flooding_publisher_is_bounded_and_every_sample_accounted(tmp_path):
@@ -275,7 +278,10 @@ def test_channel_set_changes_mid_run(tmp_path):
 
 # -- disk full while recording ---------------------------------------------------------------
 
-def _tmpfs(path, size: str) -> bool:
+LIMIT = 256 * 1024  # bytes; the run below writes ~400 kB of samples
+
+
+def _tmpfs(path, size: int) -> bool:
     path.mkdir()
     try:
         r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
@@ -285,14 +291,26 @@ def _tmpfs(path, size: str) -> bool:
     return r.returncode == 0
 
 
-def test_disk_full_while_recording(tmp_path):
-    """``intentd record`` (a real process) into a 256 kB tmpfs that fills mid-run: a clear error
-    (non-zero exit, the reason, no traceback), and what was written stays readable."""
-    if os.geteuid() != 0 or not _tmpfs(tmp_path / "small", "256k"):
-        pytest.skip("needs a small tmpfs (root) to fill")
+def _file_size_limit() -> None:  # in the child, before exec: writes past LIMIT fail with EFBIG
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT, LIMIT))
+
+
+@pytest.mark.parametrize("full", ["file_size_limit", "tmpfs"])
+def test_disk_full_while_recording(tmp_path, full):
+    """``intentd record`` (a real process) whose writes start failing mid-run, two ways: a
+    256 kB per-file size limit (RLIMIT_FSIZE, any user: "File too large") and a 256 kB tmpfs
+    that fills (root only: "No space left on device"). A clear error (non-zero exit, the
+    reason, no traceback), and what was written stays readable."""
     from daemon.offline.recorder import load_recording
 
-    out = tmp_path / "small" / "rec"
+    if full == "tmpfs":
+        if os.geteuid() != 0 or not _tmpfs(tmp_path / "small", LIMIT):
+            pytest.skip("mounting a small tmpfs needs root (the file-size-limit case runs anyway)")
+        out, limit, reason = tmp_path / "small" / "rec", None, "No space left on device"
+    else:
+        out, limit, reason = tmp_path / "rec", _file_size_limit, "File too large"
     port = free_port()
     router = open_session(client_bus(port).model_copy(update={"mode": "router", "connect": [],
                                                           "listen": [f"tcp/127.0.0.1:{port}"]}))
@@ -302,7 +320,8 @@ def test_disk_full_while_recording(tmp_path):
         proc = subprocess.Popen(
             [sys.executable, "-m", "daemon", "record", "--stream", "df", "--out", str(out), "--mode", "client",
              "--connect", f"tcp/127.0.0.1:{port}", "--duration", "4", "--flush", "0.05"],
-            cwd=ROOT, stderr=subprocess.PIPE, text=True, env={**os.environ, "INTENTD__BUS__MULTICAST_SCOUTING": "false"})
+            cwd=ROOT, stderr=subprocess.PIPE, text=True, preexec_fn=limit,
+            env={**os.environ, "INTENTD__BUS__MULTICAST_SCOUTING": "false", "PYTHONDONTWRITEBYTECODE": "1"})
         assert "recording" in proc.stderr.readline()
         time.sleep(0.5)
         info = make_stream_info("df", list(CHANNELS), 160.0)
@@ -313,11 +332,11 @@ def test_disk_full_while_recording(tmp_path):
             time.sleep(0.002)
         err = proc.communicate(timeout=30)[1]
         recording = load_recording(out)
-        print("DISK_FULL", json.dumps({"returncode": proc.returncode, "rows_readable": len(recording.data),
-                                       "stderr_tail": err.strip().splitlines()[-1:]}))
+        print("DISK_FULL", full, json.dumps({"returncode": proc.returncode, "rows_readable": len(recording.data),
+                                             "stderr_tail": err.strip().splitlines()[-1:]}))
         assert 0 < len(recording.data) < 400 * 32
         assert np.array_equal(recording.data[:32], DATA[:32].astype(np.float64))
-        assert proc.returncode != 0 and "No space left on device" in err
+        assert proc.returncode != 0 and reason in err
         assert "Traceback" not in err and "error:" in err  # a clear one-line reason
     finally:
         if proc is not None and proc.poll() is None:
@@ -325,7 +344,8 @@ def test_disk_full_while_recording(tmp_path):
             proc.communicate()
         client.close()
         router.close()
-        subprocess.run(["umount", "-l", str(tmp_path / "small")], capture_output=True)
+        if full == "tmpfs":
+            subprocess.run(["umount", "-l", str(tmp_path / "small")], capture_output=True)
 
 
 # -- robot safety under faults ---------------------------------------------------------------
