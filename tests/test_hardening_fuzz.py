@@ -23,37 +23,45 @@ from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_c
 from fuzz.targets import TARGETS
 
 FAST = ["chunk", "info", "marker", "decision", "estop", "robot_state", "status", "robot_commands"]
-SLOW = ["config", "config_bytes", "model_registry"]  # a file per input
-OUTCOMES: dict[str, Counter[str]] = {}
+SLOW = ["config", "config_bytes", "model_file", "model_registry"]  # a file per input
 
 
-def _check(name: str, data: bytes) -> None:
-    outcome = TARGETS[name](data)  # raises on anything but the specified rejection
-    assert outcome == "ok" or outcome.startswith("rejected:")
-    OUTCOMES.setdefault(name, Counter())[outcome] += 1
+def _fuzz(name: str, examples: int) -> Counter[str]:
+    """Outcomes of ``examples`` generated inputs to one target; anything but acceptance or the
+    specified rejection raises (TARGETS[name] lets it through)."""
+    outcomes: Counter[str] = Counter()
+
+    @settings(max_examples=examples, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(data=st.binary(max_size=600))
+    def run(data: bytes) -> None:
+        outcome = TARGETS[name](data)
+        assert outcome == "ok" or outcome.startswith("rejected:"), outcome
+        outcomes[outcome] += 1
+
+    run()
+    return outcomes
+
+
+def _both_sides(name: str, c: Counter[str]) -> None:
+    """The generated inputs reach both sides of the decoder (so the run is not vacuous)."""
+    rejected = sum(v for k, v in c.items() if k.startswith("rejected:"))
+    print(name, dict(c))
+    assert c["ok"] > 0 and rejected > 0, (name, dict(c))
 
 
 @pytest.mark.parametrize("name", FAST)
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.binary(max_size=600))
-def test_bus_decoders_never_crash(name, data):
-    _check(name, data)
+def test_bus_decoders_never_crash(name):
+    _both_sides(name, _fuzz(name, 400))
 
 
 @pytest.mark.parametrize("name", SLOW)
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.binary(max_size=600))
-def test_config_and_daemon_model_loading_never_crash(name, data, tmp_path_factory):
-    _check(name, data)
+def test_config_and_model_loading_never_crash(name):
+    _both_sides(name, _fuzz(name, 120))
 
 
-def test_every_target_saw_acceptances_and_rejections():
-    """The generated inputs reach both sides of each decoder (so the runs above are not vacuous)."""
-    for name in FAST + SLOW:
-        c = OUTCOMES.get(name, Counter())
-        rejected = sum(v for k, v in c.items() if k.startswith("rejected:"))
-        print(name, dict(c))
-        assert c["ok"] > 0 and rejected > 0, (name, dict(c))
+def test_every_target_is_fuzzed():
+    assert sorted(FAST + SLOW) == sorted(TARGETS)
 
 
 @settings(max_examples=200, deadline=None)
