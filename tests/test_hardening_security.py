@@ -246,6 +246,7 @@ def test_without_the_acl_the_same_attack_gets_through(certs, tmp_path):
     off = _attack_run(certs, tmp_path / "off", acl=False)
     print("ACL_OFF", json.dumps(off))
     assert off["seen_attacker"] == 20 and off["attack_accepted"] == 20 and off["stolen"] > 0
+    assert off["attack_fetches"] >= 1  # the forged "left" decisions moved the arm
 
 
 def test_tls_refuses_foreign_certificates_and_plain_tcp(certs, tmp_path):
