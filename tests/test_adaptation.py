@@ -12,63 +12,15 @@ from threadpoolctl import threadpool_limits
 from daemon.adaptation import OnlinePotato, Recentering
 from daemon.adaptation.inject import inband_snr, inject
 from daemon.adaptation.potato import field_indices
-from daemon.classifier import make_evaluator
 from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import EngineConfig
-from daemon.decision import DecisionStage
 from daemon.engine import (
     StreamEngine,
     batch_covariances,
-    degenerate,
-    finite_runs,
-    make_chain,
-    make_covariance,
-    regularized,
 )
-from daemon.features import TangentSpace
 from daemon.model import with_id
+from tests import plain_engine_record
 from tests.engine_fixtures import recording, trained
-
-
-def plain_engine_outputs(model, x: np.ndarray, chunk: int):
-    """Today's engine, rebuilt from its primitives: chain -> covariance -> flat check ->
-    regularise -> tangent at the training reference -> classifier -> decision stage."""
-    eng = model.engine
-    n = model.n_channels
-    chain, cov = make_chain(eng, n, 160.0), make_covariance(eng, n)
-    tangent = TangentSpace(model.reference)
-    evaluator = make_evaluator(model.classifier, model.params)
-    d = eng.decision
-    stage = DecisionStage(d.threshold, d.queue, d.majority)
-    probas, outs = [], []
-    for s in range(0, len(x), chunk):
-        part = x[s : s + chunk]
-        for a, b, finite in finite_runs(part):
-            if not finite:
-                chain.reset()
-                cov.reset()
-                stage.reset()
-                continue
-            y = chain.process(part[a:b])
-            covs, complete = cov.update(y)
-            proba = np.full((len(y), 2), np.nan)
-            if complete.any():
-                raw = covs[complete]
-                flat = degenerate(raw)
-                if not flat.all():
-                    t, valid = tangent.transform(regularized(raw, eng)[~flat])
-                    sel = np.flatnonzero(complete)[np.flatnonzero(~flat)[valid]]
-                    if sel.size:
-                        proba[sel] = evaluator.predict_proba(t[valid])
-            for i in range(len(y)):
-                if not complete[i]:
-                    outs.append(stage.step(None, "warmup"))
-                elif np.isnan(proba[i, 0]):
-                    outs.append(stage.step(None, "invalid_window"))
-                else:
-                    outs.append(stage.step(proba[i]))
-            probas.append(proba)
-    return np.concatenate(probas), outs
 
 
 def run(engine: StreamEngine, x: np.ndarray, chunk: int):
@@ -87,20 +39,21 @@ def test_config_defaults_are_off_and_strict():
         AdaptationConfig(bogus=1)
 
 
-@pytest.mark.realdata
-def test_both_off_is_bit_identical_to_the_plain_engine(shared_data):
-    model = trained(shared_data).model
-    x = recording(shared_data, 1, 7).data[:2600].copy()
-    x[1500, 3] = np.nan  # a gap restarts the window
-    with threadpool_limits(1):
-        ref_p, ref_d = plain_engine_outputs(model, x, 40)
-        eng = StreamEngine(model, 160.0, artifact=ArtifactConfig(enabled=False),
-                           adaptation=AdaptationConfig(enabled=False))
-        assert eng.live is None
-        p, d = run(eng, x, 40)
-    assert np.array_equal(p, ref_p, equal_nan=True)
-    assert d == ref_d
-    assert sum(o.reason == "ok" for o in d) > 100  # decisions were actually made
+def test_both_off_gives_the_recorded_plain_engine_outputs():
+    """Potato and re-centring switched off through config: the outputs the plain engine gave
+    when they were recorded (tests/plain_engine_record.py), warm-up and gap included. Labels,
+    reasons and votes exactly; probabilities bit for bit on the recording machine, and to 1e-12
+    elsewhere (another CPU's BLAS kernels may round the last bits differently)."""
+    model, x, recorded = plain_engine_record.load()
+    eng = StreamEngine(model, 160.0, artifact=ArtifactConfig(enabled=False),
+                       adaptation=AdaptationConfig(enabled=False))
+    assert eng.live is None
+    got = plain_engine_record.run(eng, x)
+    np.testing.assert_array_equal(np.isnan(got["proba"]), np.isnan(recorded["proba"]))
+    np.testing.assert_allclose(got["proba"], recorded["proba"], rtol=0, atol=1e-12)
+    for key in ("label", "reason", "votes"):
+        np.testing.assert_array_equal(got[key], recorded[key], err_msg=key)
+    assert (recorded["reason"] == "ok").sum() > 100 and (recorded["reason"] == "warmup").sum() > 320
 
 
 @pytest.mark.realdata
