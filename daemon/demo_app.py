@@ -17,7 +17,6 @@ import asyncio
 import json
 import logging
 import os
-import socket
 import sys
 import threading
 import time
@@ -48,11 +47,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 # after a cue mostly hold rest, those ending up to a second after the action still hold it.
 LABEL_PRE_S, LABEL_POST_S = -1.0, 1.0
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _progress(label: str, frac: float) -> None:
@@ -207,14 +201,14 @@ def plot(obs: Observed, path: Path) -> None:
 async def demo(args: argparse.Namespace) -> dict:
     from adapters.robot.adapter import RobotAdapter
     from adapters.sources.publisher import StreamPublisher
-    from daemon.bus import declare_loop_subscriber, open_session
+    from daemon.bus import declare_loop_subscriber, free_port, open_session
     from daemon.config import BusConfig, load_config
     from daemon.service.daemon import IntentService
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(args.config)
-    port = _free_port()
+    port = free_port()
     bus = BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
     router = open_session(BusConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
     sessions = []

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from daemon.bus import open_session
+from daemon.bus import free_port, open_session
 from daemon.config import BusConfig
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -46,12 +45,6 @@ def osmesa_missing() -> str | None:
         return f"libOSMesa cannot be loaded ({exc}; apt-get install libosmesa6)"
     return None
 
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (for a test's own Zenoh router)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 
 import numpy as np
 
@@ -79,8 +78,3 @@ def stop_time(t: np.ndarray, qd: np.ndarray, i_event: int, eps: float) -> float:
     assert last + 1 < len(t), "still moving at the end of the record"
     return float(t[last + 1] - t[i_event])
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

@@ -67,7 +67,7 @@ def test_corrupt_variants_are_refused_with_the_fault_named(tmp_path):
     refused(tmp_path / "trunc.npz", "truncated")
     refused(tmp_path / "missing.npz", "cannot read")
     (tmp_path / "junk.npz").write_bytes(b"not a zip at all")
-    refused(tmp_path / "junk.npz", "not a readable")
+    refused(tmp_path / "junk.npz", "not an .npz")
 
     cases = {
         "version": dict(edit_meta=lambda m: m.update(format_version=99)),
@@ -108,3 +108,42 @@ def test_no_pickle_in_file(tmp_path):
         for name in z.namelist():
             header = z.read(name)[:128]
             assert b"'descr': '|O'" not in header and b"pickle" not in header
+
+
+def test_refusals_are_in_our_words_never_numpy_pickle_advice(tmp_path):
+    """What an operator reads for each kind of broken file (status last_rejection and the log
+    carry this text): the fault, and never numpy's advice to load the file with pickle."""
+    good = tmp_path / "good.npz"
+    save_model(small_model("svm"), good)
+    raw = good.read_bytes()
+    with np.load(good, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    files = {
+        "random": np.random.default_rng(4).bytes(4096),
+        "truncated": raw[: len(raw) // 2],
+        "npy": b"\x93NUMPY" + raw[6:64],
+    }
+    np.savez(tmp_path / "missing.npz", **{k: v for k, v in arrays.items() if k != "clf.platt"})
+    np.savez(tmp_path / "objects.npz", **arrays, extra=np.array([{"a": 1}], dtype=object))
+    with zipfile.ZipFile(tmp_path / "member.npz", "w") as zf:
+        for k, v in arrays.items():
+            np.lib.format.write_array(zf.open(f"{k}.npy", "w"), v)
+        zf.writestr("notes.txt", b"hello")
+    for name, data in files.items():
+        (tmp_path / f"{name}.npz").write_bytes(data)
+    rewrite(good, tmp_path / "hash.npz", edit_arrays=lambda a: a["clf.dual_coef"].__setitem__(0, 5.0))
+    expected = {
+        "random": "not a model file: not an .npz archive (no zip signature)",
+        "truncated": "damaged .npz archive (truncated or corrupt:",
+        "npy": "a single .npy array, not a model file",
+        "missing": "do not match the manifest",
+        "objects": "member 'extra' is not a plain array (object data or a corrupt array header)",
+        "member": "member 'notes.txt' is not an array (.npy)",
+        "hash": "array 'clf.dual_coef' fails its checksum (file tampered or corrupt)",
+    }
+    for name, text in expected.items():
+        with pytest.raises(ArtifactError) as ei:
+            load_model(tmp_path / f"{name}.npz")
+        msg = str(ei.value)
+        assert msg.startswith(f"{tmp_path / name}.npz: ") and text in msg, (name, msg)
+        assert "pickle" not in msg.lower(), (name, msg)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -14,12 +13,7 @@ from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.offline.protocol import PRESETS, schedule
 from daemon.wire import Marker, decode_json
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.conftest import free_port
 
 
 def test_schedule_is_balanced_random_and_timed() -> None:

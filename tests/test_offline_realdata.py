@@ -15,6 +15,14 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
 
 
+# Run 11 of each subject, chance 0.5; measured 2026-12-15 (docs/offline.md): sample accuracy
+# 0.642 / 0.699 / 0.529 / 0.660 and decision accuracy 0.60 / 0.80 / 0.67 / 0.73 (15 trials).
+# The floors sit a few points under what was measured, so a regression fails; S003 is at chance
+# and its floor says so rather than pretend.
+SAMPLE_FLOOR = {1: 0.60, 2: 0.65, 3: 0.49, 4: 0.62}
+DECISION_FLOOR = {1: 0.5, 2: 0.7, 3: 0.5, 4: 0.6}
+
+
 def intentd(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "daemon", *args], capture_output=True, text=True, timeout=900)
 
@@ -66,5 +74,6 @@ def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
         pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
     summary = full_grid_runs[subject].result()
     check(summary)
-    if subject == 1:
-        assert summary["sample_accuracy"] > 0.55  # measured 0.64 for S001; chance is 0.5
+    print(f"S{subject:03d}", json.dumps({k: summary[k] for k in ("sample_accuracy", "decision_accuracy")}))
+    assert summary["sample_accuracy"] > SAMPLE_FLOOR[subject]
+    assert summary["decision_accuracy"] >= DECISION_FLOOR[subject]

@@ -18,7 +18,8 @@ from adapters.robot.adapter import RobotAdapter
 from daemon.bus import open_session
 from daemon.config import BusConfig, IntentdConfig, RobotConfig
 from daemon.wire import RobotState, WireError, decode_json
-from tests.robot_fixtures import decision_json, free_port, stop_time
+from tests.conftest import free_port
+from tests.robot_fixtures import decision_json, stop_time
 
 DECISION_KEY = "intentd/subject01/decision"
 TOKEN_KEY = "intentd/daemon/d1"

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import yaml
 
 from daemon.bus import open_session
@@ -44,8 +45,10 @@ def test_sigterm_during_streaming_and_sighup(tmp_path):
     port = free_port()
     router = open_session(router_bus(port))
     client = open_session(client_bus(port))
-    got = []
+    got, status = [], []
     sub = client.declare_subscriber("intentd/proc/decision", lambda s: got.append(json.loads(s.payload.to_bytes())))
+    status_sub = client.declare_subscriber("intentd/proc/status",
+                                           lambda s: status.append(json.loads(s.payload.to_bytes())))
     proc = start_daemon(tmp_path, port)
     try:
         wait_line(proc, "ready")
@@ -59,13 +62,21 @@ def test_sigterm_during_streaming_and_sighup(tmp_path):
             time.sleep(0.01)
         time.sleep(0.5)
         assert len(got) == 30
-        # SIGHUP with a corrupt model: refused, the daemon keeps running and deciding.
-        (tmp_path / "proc.npz").write_bytes(b"corrupt")
+        # SIGHUP with a model file overwritten by random bytes: refused in intentd's words (the
+        # log and status last_rejection), the daemon keeps running and deciding.
+        (tmp_path / "proc.npz").write_bytes(np.random.default_rng(1).bytes(4096))
         proc.send_signal(signal.SIGHUP)
-        wait_line(proc, "new model refused")
+        logged = wait_line(proc, "new model refused")[-1]
         client.put("intentd/proc/eeg", encode_chunk(DATA[960:992], 960, 6.0, 1))
         time.sleep(0.5)
         assert len(got) == 31 and proc.poll() is None
+        deadline = time.monotonic() + 5
+        while not (status and status[-1]["last_rejection"]) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        rejection = status[-1]["last_rejection"]
+        clean = "not a model file: not an .npz archive (no zip signature)"
+        assert rejection.startswith("model refused on reload: ") and clean in rejection, rejection
+        assert clean in logged and "pickle" not in (rejection + logged).lower()
         # SIGHUP with a good model: swapped.
         save_model(tiny_model("logreg"), tmp_path / "proc.npz")
         proc.send_signal(signal.SIGHUP)
@@ -84,6 +95,7 @@ def test_sigterm_during_streaming_and_sighup(tmp_path):
             proc.wait()
         proc.stderr.close()
         sub.undeclare()
+        status_sub.undeclare()
         client.close()
         router.close()
 

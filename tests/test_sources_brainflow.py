@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
@@ -21,15 +20,10 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-from tests.conftest import query_replies
+from tests.conftest import free_port, query_replies
 
 SYNTH = int(BoardIds.SYNTHETIC_BOARD.value)
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ from adapters.sources.synthetic import (
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
+from tests.conftest import free_port
 
 FS = 160.0
 
@@ -145,11 +145,6 @@ def test_classifier_learns_it_above_chance_below_perfect() -> None:
     assert len(cues) - n_train >= 40
     assert 0.65 <= accuracy <= 0.97
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_streamed_over_zenoh_equals_the_block_with_cue_markers() -> None:

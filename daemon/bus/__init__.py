@@ -7,6 +7,7 @@ from daemon.bus.handoff import (
     declare_loop_subscriber,
     query_to_loop,
 )
+from daemon.bus.ports import free_port
 from daemon.bus.session import open_session, session_scope, zenoh_config
 
 __all__ = [
@@ -14,6 +15,7 @@ __all__ = [
     "Received",
     "declare_loop_liveliness_subscriber",
     "declare_loop_subscriber",
+    "free_port",
     "open_session",
     "query_to_loop",
     "session_scope",

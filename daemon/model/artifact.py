@@ -19,6 +19,7 @@ import hashlib
 import io
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -119,18 +120,56 @@ def load_model(path: str | Path) -> Model:
         raise ArtifactError(f"{p}: {size} bytes exceeds the {MAX_FILE_BYTES}-byte limit")
     try:
         raw = p.read_bytes()  # bounded above; parsing from memory leaks no file handle on errors
+    except OSError as exc:
+        raise ArtifactError(f"{p}: cannot read model file: {exc.strerror or exc}") from None
+    return _from_contents(_read_npz(raw, str(p)), str(p))
+
+
+_ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header; an empty archive
+
+
+def _read_npz(raw: bytes, where: str) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` held in memory. Every failure is an :class:`ArtifactError` in
+    intentd's words: numpy's own texts for such files advise loading them with pickle, which a
+    model file never needs and an operator must never be told to do."""
+    if raw[:6] == b"\x93NUMPY":
+        raise ArtifactError(f"{where}: a single .npy array, not a model file (an .npz archive)")
+    if raw[:4] not in _ZIP_SIGNATURES:
+        raise ArtifactError(f"{where}: not a model file: not an .npz archive (no zip signature)")
+    try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             # zipfile raises RuntimeError (not BadZipFile) for a member flagged encrypted.
             locked = [i.filename for i in npz.zip.infolist() if i.flag_bits & 0x1]
             if locked:
-                raise ArtifactError(f"{p}: encrypted entries {locked} (a model file is a plain .npz)")
-            contents = {k: npz[k] for k in npz.files}
-    except OSError as exc:
-        raise ArtifactError(f"{p}: cannot read model file: {exc}") from None
-    except (ValueError, zipfile.BadZipFile, EOFError, NotImplementedError, KeyError) as exc:
-        # NotImplementedError: zip features (version, compression, encryption) zipfile lacks.
-        raise ArtifactError(f"{p}: not a readable model file (truncated or not .npz): {exc}") from None
-    return _from_contents(contents, str(p))
+                raise ArtifactError(f"{where}: encrypted entries {locked} (a model file is a plain .npz)")
+            contents = {k: _member(npz, k, where) for k in npz.files}
+    except (zipfile.BadZipFile, EOFError, zlib.error, OSError) as exc:
+        raise ArtifactError(f"{where}: damaged .npz archive (truncated or corrupt: {_zip_detail(exc)})") from None
+    except NotImplementedError:
+        raise ArtifactError(f"{where}: the archive uses a zip feature (version or compression) "
+                            "that model files do not use") from None
+    return contents
+
+
+def _member(npz: Any, name: str, where: str) -> np.ndarray:
+    """One member of the archive: a plain array, or an ArtifactError that says which and why."""
+    try:
+        a = npz[name]
+    except ValueError:  # object data (numpy would suggest allow_pickle) or an unreadable header
+        raise ArtifactError(f"{where}: member {name!r} is not a plain array "
+                            "(object data or a corrupt array header)") from None
+    except KeyError:
+        raise ArtifactError(f"{where}: member {name!r} is listed but missing from the archive") from None
+    if not isinstance(a, np.ndarray):  # np.load hands back the raw bytes of a non-.npy member
+        raise ArtifactError(f"{where}: member {name!r} is not an array (.npy)")
+    return a
+
+
+def _zip_detail(exc: BaseException) -> str:
+    """zipfile's short reason (it names the fault, never pickle); a generic one otherwise."""
+    if isinstance(exc, zipfile.BadZipFile) and str(exc):
+        return str(exc)
+    return "unexpected end of data" if isinstance(exc, EOFError) else type(exc).__name__
 
 
 def _from_contents(contents: dict[str, np.ndarray], where: str) -> Model:

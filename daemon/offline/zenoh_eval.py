@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import tempfile
 import threading
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 
 from adapters.sources.publisher import StreamPublisher
 from adapters.sources.replay import replay
-from daemon.bus import declare_loop_subscriber, open_session
+from daemon.bus import declare_loop_subscriber, free_port, open_session
 from daemon.config import BusConfig, parse_config
 from daemon.config.engine import DecisionConfig
 from daemon.offline.datasets import Recording
@@ -30,11 +29,6 @@ from daemon.wire.keys import decision_key
 
 STREAM = "eval"
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def _wait(predicate, timeout: float, what: str) -> None:
