@@ -13,10 +13,11 @@ chunks, the daemon's path), for each protocol and each of four settings (``off``
 - ``artifacts``: the ``within`` test run with blinks, EMG bursts and electrode pops injected
   at known times (``daemon.adaptation.inject``; seed = subject).
 
-Decision accuracy (docs/adaptation.md): per left/right trial, the majority of the engine's
-non-``none`` decisions emitted while the trial's cue is on (onset to end) vs the trial's label;
-a trial without any decision (or a tie) is an abstention, counted in ``abstain`` and left out
-of the accuracy. Training (per subject, on the training runs only):
+Decision accuracy is ``intentd evaluate``'s (``daemon.offline.evaluation.trial_verdicts``):
+per left/right trial, the majority of the engine's non-``none`` decisions emitted while the
+trial's cue is on (onset to end, a tie going to the last) vs the trial's label; a trial without
+any decision counts as wrong, and the fraction of such trials is reported as ``abstain``.
+Training (per subject, on the training runs only):
 
 - ``search`` (default): the model ``intentd train`` ships, ``daemon.training.train_subject``
   (issue-5 grid search over channel set x window x band x label shift x C x gamma with
@@ -48,17 +49,16 @@ SETTINGS = ("off", "potato", "recentering", "both")
 CHUNK = 32
 
 
-def trial_outcomes(decisions, events, n_out: int) -> list[int | None]:
-    """Per left/right trial of a run: 1 correct, 0 wrong, None abstained (no decision or a tie)."""
-    labels = np.array([d.label for d in decisions])
-    out: list[int | None] = []
-    for ev in events:
-        if ev.label not in ("left", "right"):
-            continue
-        span = labels[ev.onset : min(n_out, ev.onset + ev.duration)]
-        n_l, n_r = int(np.sum(span == "left")), int(np.sum(span == "right"))
-        out.append(None if n_l == n_r else int(("left" if n_l > n_r else "right") == ev.label))
-    return out
+def trial_outcomes(decisions, rec) -> tuple[list[int], int]:
+    """Per left/right trial of a run, 1 correct or 0 wrong (no decision is wrong), by the
+    evaluation's own rule; and the number of trials without any decision."""
+    from daemon.offline.evaluation import LABEL_CODE, trial_verdicts
+    from daemon.offline.labelling import cue_labels
+
+    codes = np.array([LABEL_CODE[d.label] for d in decisions], np.int64)
+    _, trials = cue_labels(rec.n_samples, rec.events, rec.sfreq)
+    verdicts = trial_verdicts(codes, trials[: len(codes)], rec)
+    return [int(v == t) for t, v in verdicts], sum(v == 2 for _, v in verdicts)
 
 
 def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
@@ -83,15 +83,15 @@ def evaluate(model, rec, data: np.ndarray) -> dict:
     out = {}
     for setting in SETTINGS:
         decisions, info = run_engine(model, data, rec.sfreq, setting)
-        trials = trial_outcomes(decisions, rec.events, len(decisions))
-        t, d, c = len(trials), sum(o is not None for o in trials), sum(o == 1 for o in trials)
+        outcomes, undecided = trial_outcomes(decisions, rec)
+        t, c = len(outcomes), sum(outcomes)
         out[setting] = {
-            "accuracy": round(c / d, 4) if d else None,
-            "abstain": round(1 - d / t, 4) if t else None,
+            "accuracy": round(c / t, 4) if t else None,
+            "abstain": round(undecided / t, 4) if t else None,
             "trials": t,
-            "decided": d,
+            "decided": t - undecided,
             "correct": c,
-            "outcomes": trials,
+            "outcomes": outcomes,
             **info,
         }
     return out
@@ -151,8 +151,8 @@ def paired(rows: list[dict], a: str = "off", b: str = "both") -> dict:
     better = worse = 0
     for r in rows:
         for x, y in zip(r[a]["outcomes"], r[b]["outcomes"], strict=True):
-            better += int(y == 1 and x != 1)
-            worse += int(x == 1 and y != 1)
+            better += int(y == 1 and x == 0)
+            worse += int(x == 1 and y == 0)
     n = better + worse
     return {"better": better, "worse": worse, "p": round(float(binomtest(better, n).pvalue), 4) if n else None}
 

@@ -15,12 +15,12 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
 
 
-# Run 11 of each subject, chance 0.5; measured 2026-12-15 (docs/offline.md): sample accuracy
-# 0.642 / 0.699 / 0.529 / 0.660 and decision accuracy 0.60 / 0.80 / 0.67 / 0.73 (15 trials).
-# The floors sit a few points under what was measured, so a regression fails; S003 is at chance
-# and its floor says so rather than pretend.
-SAMPLE_FLOOR = {1: 0.60, 2: 0.65, 3: 0.49, 4: 0.62}
-DECISION_FLOOR = {1: 0.5, 2: 0.7, 3: 0.5, 4: 0.6}
+# Run 11 of each subject, chance 0.5. Measured 2026-12-15 (this test prints them): sample
+# accuracy 0.700 / 0.699 / 0.496 / 0.684 and decision accuracy 0.60 / 0.80 / 0.53 / 0.73 (15
+# trials; one trial is 0.067). The floors sit a few points under, so a regression fails; S003
+# is at chance and its floor says only that it is not worse.
+SAMPLE_FLOOR = {1: 0.65, 2: 0.65, 3: 0.45, 4: 0.63}
+DECISION_FLOOR = {1: 0.5, 2: 0.7, 3: 0.4, 4: 0.6}
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:

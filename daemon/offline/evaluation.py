@@ -106,6 +106,24 @@ def stream_full_speed(
     return samples, published
 
 
+def trial_verdicts(decision: np.ndarray, trial: np.ndarray, recording: Recording) -> list[tuple[int, int]]:
+    """Per left/right trial in cue order, (true class, verdict): the verdict is the majority of
+    the trial's committed decisions (``decision`` codes >= 0 of outputs whose ``trial`` id is the
+    trial's), a tie going to the last one, and 2 (``none``) without any. ``decision_accuracy``
+    is the fraction with verdict == truth: a trial without a decision counts as wrong."""
+    truths = [CLASSES.index(e.label) for e in recording.events if e.label in CLASSES]
+    out = []
+    for k, truth in enumerate(truths):
+        committed = decision[(trial == k) & (decision >= 0)]
+        if committed.size:
+            counts = np.bincount(committed, minlength=2)
+            verdict = int(np.argmax(counts)) if counts[0] != counts[1] else int(committed[-1])
+        else:
+            verdict = 2
+        out.append((truth, verdict))
+    return out
+
+
 def score(trace: Trace, recording: Recording, span: tuple[float, float] = (0.0, 0.0)) -> dict:
     """Summary of a trace against the recording's cues (see the module docstring)."""
     labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, span[0], span[1])
@@ -117,21 +135,14 @@ def score(trace: Trace, recording: Recording, span: tuple[float, float] = (0.0, 
     conf = np.zeros((2, 2), dtype=np.int64)
     np.add.at(conf, (y[use], pred), 1)
     cue_onsets = [e.onset for e in recording.events if e.label in CLASSES]
-    true_of = [CLASSES.index(e.label) for e in recording.events if e.label in CLASSES]
+    verdicts = trial_verdicts(trace.decision, tr, recording)
     dec_conf = np.zeros((2, 3), dtype=np.int64)  # true x (left, right, none)
     latencies, correct = [], 0
-    for k, (onset, truth) in enumerate(zip(cue_onsets, true_of, strict=True)):
-        m = tr == k
-        d = trace.decision[m]
-        committed = d[d >= 0]
-        if committed.size:
-            counts = np.bincount(committed, minlength=2)
-            verdict = int(np.argmax(counts)) if counts[0] != counts[1] else int(committed[-1])
-        else:
-            verdict = 2
+    for k, (onset, (truth, verdict)) in enumerate(zip(cue_onsets, verdicts, strict=True)):
         dec_conf[truth, verdict] += 1
         correct += int(verdict == truth)
-        hit = np.flatnonzero(d == truth)
+        m = tr == k
+        hit = np.flatnonzero(trace.decision[m] == truth)
         if hit.size:
             latencies.append((int(seq[m][hit[0]]) - onset) / recording.sfreq)
     n_trials = len(cue_onsets)
