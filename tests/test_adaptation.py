@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -183,17 +185,26 @@ def test_potato_flags_artifact_windows_and_spares_clean_ones(shared_data):
     live = np.arange(len(covs)) >= calib
     # (the IIR filter's tails never reach exactly zero: "none" is below 0.1% of the EEG's energy)
     art, clean = live & (snr >= 1), live & (snr < 1e-3)
-    assert art.sum() > 300 and clean.sum() > 5000
-    assert flags[art].mean() >= 0.95
-    assert flags[clean].mean() < 0.05
-    # The specified blinks (below 5 Hz) and 20-60 Hz bursts barely reach the 5-15 Hz features.
+    # Windows holding a whole injected event, per kind (docs/adaptation.md prints this table).
     w = eng.features.window
-    for kind in ("blink", "emg"):
+    whole = {}
+    for kind in ("blink", "emg", "pop"):
         span = np.zeros(idx.max() + 1, dtype=bool)
         for e in events:
             if e.kind == kind:
                 span[e.stop - 1 : e.start + w] = True
-        assert np.percentile(snr[span[idx]], 95) < 0.5
+        whole[kind] = live & span[idx]
+    table = {name: {"windows": int(m.sum()), "flagged": round(float(flags[m].mean()), 4),
+                    "snr_median": round(float(np.median(snr[m])), 3),
+                    "snr_p95": round(float(np.percentile(snr[m], 95)), 3)}
+             for name, m in {"artifact": art, "clean": clean, **whole}.items()}
+    print("POTATO", json.dumps(table))
+    assert art.sum() > 300 and clean.sum() > 5000
+    assert flags[art].mean() >= 0.95
+    assert flags[clean].mean() < 0.05
+    # The specified blinks (below 5 Hz) and 20-60 Hz bursts barely reach the 5-15 Hz features.
+    for kind in ("blink", "emg"):
+        assert table[kind]["snr_p95"] < 0.5
 
 
 @pytest.mark.realdata
