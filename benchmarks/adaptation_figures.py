@@ -1,6 +1,7 @@
 """The figures of docs/adaptation.md that are not accuracies (those are benchmarks/robustness.py).
 
     python benchmarks/adaptation_figures.py [--data ../shared/data] [--subjects 1,2,3,4]
+                                            [--sections dsp_gain,potato_cost,log_distance,flag_rates]
 
 Prints JSON; one thread throughout. Model: subject 1, run 3, default engine (64 channels,
 5-15 Hz, 2 s windows, ``train_stride`` 16), the one the potato tests use.
@@ -116,7 +117,9 @@ def default_engine():
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--subjects", default="1,2,3,4", help="subjects of flag_rates ('' to skip)")
+    ap.add_argument("--subjects", default="1,2,3,4", help="subjects of flag_rates")
+    ap.add_argument("--sections", default="dsp_gain,potato_cost,log_distance,flag_rates",
+                    help="comma-separated sections to print (default all)")
     a = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
@@ -130,13 +133,16 @@ def main(argv: list[str] | None = None) -> int:
         labels, trials = cue_labels(r3.n_samples, r3.events, r3.sfreq)
         model = fit_model([LabelledData(r3.data, r3.sfreq, r3.channels, labels, trials)], engine).model
         r12 = load_eegmmidb(1, [12], a.data)[0]
-        report = {
-            "threads": 1,
-            "dsp_gain": dsp_gain(engine),
-            "potato_cost": potato_cost(model, r12.data[:6000], r12.sfreq),
-            "log_distance": log_distance(model, r12.data, r12.sfreq),
-            "flag_rates": {str(s): flag_rates(int(s), a.data) for s in a.subjects.split(",") if s},
-        }
+        sections = set(a.sections.split(","))
+        report: dict = {"threads": 1}
+        if "dsp_gain" in sections:
+            report["dsp_gain"] = dsp_gain(engine)
+        if "potato_cost" in sections:
+            report["potato_cost"] = potato_cost(model, r12.data[:6000], r12.sfreq)
+        if "log_distance" in sections:
+            report["log_distance"] = log_distance(model, r12.data, r12.sfreq)
+        if "flag_rates" in sections:
+            report["flag_rates"] = {s: flag_rates(int(s), a.data) for s in a.subjects.split(",")}
     print(json.dumps(report, indent=1))
     return 0
 
