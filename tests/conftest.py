@@ -1,15 +1,17 @@
-"""Shared fixtures: the real EEG of ../shared/data (skips cleanly when absent), free ports."""
+"""Shared fixtures: the real EEG of ../shared/data (skips cleanly when absent), free ports,
+and whether offscreen rendering's system library is installed."""
 
 from __future__ import annotations
 
-import socket
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from daemon.bus import open_session
+from daemon.bus import free_port, open_session
 from daemon.config import BusConfig
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -27,10 +29,22 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def osmesa_missing() -> str | None:
+    """Why MuJoCo's software renderer (``MUJOCO_GL=osmesa``) cannot run here, or None.
+
+    Only the absence of the system library counts (found nowhere, or a file the dynamic loader
+    refuses): the same lookup PyOpenGL makes. Any other rendering failure is a real crash and
+    must fail the test that meets it, not skip it.
+    """
+    name = ctypes.util.find_library("OSMesa")
+    if name is None:
+        return "libOSMesa is not installed (apt-get install libosmesa6)"
+    try:
+        ctypes.CDLL(name)
+    except OSError as exc:
+        return f"libOSMesa cannot be loaded ({exc}; apt-get install libosmesa6)"
+    return None
+
 
 
 @pytest.fixture
