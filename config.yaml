@@ -37,6 +37,8 @@ engine:  # signal path and classifier
     shrinkage: 0.05
     # recompute the running sums exactly every N samples (drift control) (int; >= 1, <= 1000000)
     refresh_every: 4096
+    # live tangent projection: update the whitened eigen-decomposition by rank-two steps and recompute it exactly every N samples (1 = eigh every sample) (int; >= 1, <= 100000)
+    eig_refresh_every: 64
     # use every N-th window for training (neighbours are near duplicates) (int; >= 1, <= 1024)
     train_stride: 8
   classifier:  # classifier

@@ -19,7 +19,14 @@ from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
 from daemon.decision import DecisionOutput, DecisionStage
 from daemon.dsp import SignalChain
-from daemon.features import SlidingCovariance, TangentSpace, regularize, upper
+from daemon.features import (
+    IncrementalTangent,
+    SlidingCovariance,
+    TangentSpace,
+    regularize,
+    ridge,
+    upper,
+)
 from daemon.model import Model
 
 FLAT_RATIO = 1e-6  # a channel whose variance is below this fraction of the mean is flat (dead)
@@ -199,6 +206,14 @@ class StreamEngine:
         self.chain = make_chain(self.engine, n, fs_in)
         self.cov = make_covariance(self.engine, n)
         self.tangent = TangentSpace(model.reference) if self.engine.features.kind == "tangent" else None
+        f = self.engine.features
+        self.incremental = (
+            IncrementalTangent(self.tangent, f.window, ridge(np.eye(n)[None], f.regularization, f.eps, f.shrinkage)[0],
+                               f.eig_refresh_every)
+            if fast and self.tangent is not None and self.live is None and f.eig_refresh_every > 1
+            and self.evaluator.input_kind == "vector" else None
+        )
+        self.cov.record_factors = self.incremental is not None
         d = decision or self.engine.decision
         self.stage = DecisionStage(d.threshold, d.queue, d.majority)
         self.counters = EngineCounters()
@@ -210,6 +225,7 @@ class StreamEngine:
     @cov.setter
     def cov(self, cov: SlidingCovariance) -> None:
         self._cov = cov
+        cov.record_factors = getattr(self, "incremental", None) is not None
         if self.live is None:
             return
         old = getattr(cov, "live_adaptation", None)
@@ -244,6 +260,11 @@ class StreamEngine:
             sel = np.flatnonzero(ok)[valid]
             if sel.size:
                 proba[sel] = self.evaluator.predict_proba(c[valid])
+        elif self.incremental is not None and self._steps_of(raw) is not None:
+            x, valid = self._incremental_features(raw, covs, ok)
+            sel = np.flatnonzero(ok)[valid]
+            if sel.size:
+                proba[sel] = self.evaluator.predict_proba(x[valid])
         else:
             x, valid = features(covs[ok], self.engine.features.kind, self.tangent)
             sel = np.flatnonzero(ok)[valid]
@@ -252,6 +273,25 @@ class StreamEngine:
         good = np.zeros(len(covs), dtype=bool)
         good[sel] = True
         return proba, good, flat
+
+    def _steps_of(self, raw: np.ndarray):
+        """The covariance's rank-two steps for ``raw`` when it is the last update's complete rows."""
+        st = self.cov.steps
+        if st is None or len(raw) == 0 or len(raw) > len(st.full) or not np.array_equal(raw[-1], st.last):
+            return None
+        return st
+
+    def _incremental_features(self, raw: np.ndarray, covs: np.ndarray, ok: np.ndarray):
+        """Tangent vectors of ``covs[ok]`` by the incremental projection (same values as ``features``)."""
+        st = self._steps_of(raw)
+        k = len(raw)
+        f = self.engine.features
+        _, shift = ridge(raw[ok], f.regularization, f.eps, f.shrinkage)
+        rows = np.flatnonzero(ok)
+        chained = st.full[len(st.full) - k :][rows].copy()
+        chained[1:] &= np.diff(rows) == 1  # a skipped (flat) window breaks the chain
+        centred = st.centred[len(st.full) - k :][rows]
+        return self.incremental.transform(covs[ok], shift, centred, chained, (id(self.cov), self.cov.resets))
 
     def process(self, x: np.ndarray) -> ChunkResult:
         x = np.asarray(x, dtype=np.float64)

@@ -33,7 +33,8 @@ class ServiceConfig(Section):
     watchdog: bool = Field(True, description="send WATCHDOG=1 to systemd when WATCHDOG_USEC is set")
     blas_threads: int = Field(1, ge=1, le=256, description="BLAS threads of the live path (1: scale with processes)")
     fast_mode: bool = Field(
-        False, description="float32 kernel evaluation (documented error bound, see docs/performance.md)"
+        False, description="float32 kernel products and the incremental tangent projection (measured error "
+        "bound, see docs/performance.md); off = exact mode"
     )
     daemon_id: str | None = Field(None, description="id of this daemon (liveliness token); default host-pid")
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")

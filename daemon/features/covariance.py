@@ -8,11 +8,41 @@ Per chunk of B samples the sums after each sample are a cumulative sum of rank-t
 kept rows as one matrix product instead and never forms the other rows. Drift control: every
 ``refresh_every`` samples the sums are recomputed exactly from the ring buffer.
 Accumulators are float64 (float32 loses positive-definiteness at 64 channels).
+
+With ``record_factors`` set, ``update(x)`` also keeps each row's rank-two step
+(:class:`RankTwoSteps`): replacing the oldest sample ``o`` by ``x`` in a full window changes
+the covariance by ``[u v] K [u v]^T`` with ``u = x - m``, ``v = o - m`` (``m`` the mean before
+the step) and the constant 2 x 2 matrix ``K`` of :func:`replacement_kernel`. The incremental
+tangent projection (``daemon.features.incremental``) updates its eigen-decomposition with it.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+def replacement_kernel(window: int) -> np.ndarray:
+    """K with ``C' - C = [u v] K [u v]^T`` when one sample of a full window is replaced.
+
+    ``W (C' - C) = u u^T - v v^T - (u - v)(u - v)^T / W`` (u, v centred at the old mean).
+    """
+    w = float(window)
+    return np.array([[1.0 - 1.0 / w, 1.0 / w], [1.0 / w, -1.0 - 1.0 / w]]) / w
+
+
+@dataclass
+class RankTwoSteps:
+    """The rank-two step of each row of the last ``update(x)`` (see the module docstring).
+
+    ``centred`` (B, n, 2): [u, v] per row; ``full`` (B,): the window was full before the row
+    (only then is the step a replacement); ``last``: the last row's covariance (identifies it).
+    """
+
+    centred: np.ndarray
+    full: np.ndarray
+    last: np.ndarray
 
 
 def covariance_from_sums(s1: np.ndarray, s2: np.ndarray, count: int) -> np.ndarray:
@@ -26,18 +56,27 @@ def window_covariance(x: np.ndarray) -> np.ndarray:
     return xc.T @ xc / x.shape[0]
 
 
+def ridge(cov: np.ndarray, method: str, eps: float, shrinkage: float) -> tuple[float, np.ndarray]:
+    """(scale, shift (...,)) with ``regularize(C) = scale * C + shift * I``."""
+    if method == "none":
+        return 1.0, np.zeros(cov.shape[:-2])
+    mu = np.trace(cov, axis1=-2, axis2=-1) / cov.shape[-1]
+    if method == "eps":
+        return 1.0, eps * mu
+    if method == "shrinkage":
+        return 1.0 - shrinkage, shrinkage * mu
+    raise ValueError(f"unknown regularization {method!r}")
+
+
 def regularize(cov: np.ndarray, method: str, eps: float, shrinkage: float) -> np.ndarray:
     """``eps``: C + eps * tr(C)/n * I; ``shrinkage``: (1-a) C + a tr(C)/n I; ``none``: C."""
     if method == "none":
         return cov
-    n = cov.shape[-1]
-    mu = np.trace(cov, axis1=-2, axis2=-1)[..., None, None] / n
-    eye = np.eye(n)
-    if method == "eps":
-        return cov + eps * mu * eye
-    if method == "shrinkage":
-        return (1.0 - shrinkage) * cov + shrinkage * mu * eye
-    raise ValueError(f"unknown regularization {method!r}")
+    scale, shift = ridge(cov, method, eps, shrinkage)
+    out = cov * scale if scale != 1.0 else cov.copy()
+    diag = np.einsum("...ii->...i", out)
+    diag += shift[..., None]
+    return out
 
 
 class SlidingCovariance:
@@ -53,9 +92,14 @@ class SlidingCovariance:
         self.n = n_channels
         self.window = window
         self.refresh_every = refresh_every
+        self.record_factors = False
+        self.steps: RankTwoSteps | None = None
+        self.resets = 0  # a window after a reset does not continue the one before it
         self.reset()
 
     def reset(self) -> None:
+        self.resets += 1
+        self.steps = None
         self._ring = np.zeros((self.window, self.n))
         self._pos = 0  # ring index of the oldest sample (= where the next one goes)
         self._filled = 0
@@ -83,11 +127,17 @@ class SlidingCovariance:
         rows = np.arange(b) if keep is None else np.flatnonzero(keep)
         covs = np.empty((len(rows), self.n, self.n))
         complete = np.empty(len(rows), dtype=bool)
+        record = self.record_factors and keep is None and b > 0
+        centred = np.empty((b, self.n, 2)) if record else None
+        full = np.empty(b, dtype=bool) if record else None
+        self.steps = None
         start = 0
         while start < b:
             # Split so that a refresh happens exactly every refresh_every samples.
             stop = min(b, start + self.refresh_every - self._since_refresh, start + self.window)
             lo, hi = np.searchsorted(rows, [start, stop])
+            if record:
+                self._steps(x[start:stop], centred[start:stop], full[start:stop])
             if keep is None:
                 self._update_block(x[start:stop], covs[lo:hi], complete[lo:hi])
             else:
@@ -95,7 +145,20 @@ class SlidingCovariance:
             if self._since_refresh >= self.refresh_every:
                 self._refresh()
             start = stop
+        if record:
+            self.steps = RankTwoSteps(centred, full, covs[-1])
         return covs, complete
+
+    def _steps(self, x: np.ndarray, centred: np.ndarray, full: np.ndarray) -> None:
+        """Each row's [u, v] (centred at the mean before it), before the block is pushed."""
+        b, w = x.shape[0], self.window
+        slots = (self._pos + np.arange(b)) % w
+        old = self._ring[slots]
+        s1 = self._s1 + np.concatenate([np.zeros((1, self.n)), np.cumsum(x - old, axis=0)[:-1]])
+        mean = s1 / w
+        centred[:, :, 0] = x - mean
+        centred[:, :, 1] = old - mean
+        full[:] = self._filled + np.arange(b) >= w
 
     def _push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Write a block (<= window rows) into the ring; returns (removed rows, fill after each row)."""

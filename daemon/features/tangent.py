@@ -55,6 +55,10 @@ class TangentSpace:
     def n_features(self) -> int:
         return self.n * (self.n + 1) // 2
 
+    def vectorize(self, logm: np.ndarray) -> np.ndarray:
+        """Weighted upper triangle of log-matrices (..., n, n) -> (..., n(n+1)/2)."""
+        return self._coeffs * logm[..., self._idx[0], self._idx[1]]
+
     def whiten(self, covs: np.ndarray) -> np.ndarray:
         return self.isqrt @ covs @ self.isqrt
 
@@ -69,6 +73,6 @@ class TangentSpace:
         valid = np.all(np.isfinite(w), axis=-1) & (w[..., 0] > 0)
         logw = np.log(np.where(valid[:, None], w, 1.0))
         logm = (v * logw[:, None, :]) @ np.swapaxes(v, -1, -2)
-        t = self._coeffs * logm[:, self._idx[0], self._idx[1]]
+        t = self.vectorize(logm)
         t[~valid] = np.nan
         return t, valid
