@@ -8,7 +8,8 @@ A real router process (``intentd router``) and a real daemon (``intentd run`` wi
 time (chunks of ``--chunk`` samples, Zenoh congestion control BLOCK as the shipped sources do)
 and receives every decision. Prints one JSON object: samples published / taken in by the daemon,
 drops (every sample the daemon counted as dropped plus any it never saw), decisions received vs
-chunks published, publish->decision latency percentiles (same host clock), and the resident
+chunks published, latency percentiles from publishing a chunk to receiving its decision here
+(stamped in the subscriber callback, same host clock), and the resident
 memory (RSS, daemon supervisor + workers) after the warm-up and at the end.
 """
 
@@ -78,12 +79,12 @@ async def soak(args, port: int, channels: list[str], daemon: subprocess.Popen) -
     status: dict[str, dict] = {}
     tokens: set[str] = set()
 
-    def on_decision(item_key: str, payload: bytes) -> None:
+    def on_decision(t_received: float, payload: bytes) -> None:
         d = json.loads(payload)
         decisions[d["stream"]] = decisions.get(d["stream"], 0) + 1
         t = sent.pop((d["stream"], d["seq"]), None)
-        if t is not None:
-            latencies.append(d["t_published"] - t)
+        if t is not None:  # send -> receipt here (t_published would leave out the way back)
+            latencies.append(t_received - t)
 
     def on_status(payload: bytes) -> None:
         s = json.loads(payload)
@@ -91,7 +92,7 @@ async def soak(args, port: int, channels: list[str], daemon: subprocess.Popen) -
 
     subs = [
         client.declare_subscriber("intentd/*/decision", lambda s: loop.call_soon_threadsafe(
-            on_decision, str(s.key_expr), s.payload.to_bytes())),
+            on_decision, time.time(), s.payload.to_bytes())),
         client.declare_subscriber("intentd/*/status", lambda s: loop.call_soon_threadsafe(
             on_status, s.payload.to_bytes())),
         client.liveliness().declare_subscriber("intentd/daemon/*", lambda s: loop.call_soon_threadsafe(

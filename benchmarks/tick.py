@@ -1,29 +1,45 @@
 """Per-sample cost of the live path vs a straightforward implementation, side by side.
 
 For n = 30 and 64 channels: a model with a realistic number of support vectors is trained on
-synthetic EEG-like data (mixed coloured noise); then, interleaved in one loop (same machine
-state for both), the live path processes chunks of ``--chunk`` samples while the baseline
-recomputes, for every sample, the covariance of the whole window, pyriemann's
-``TangentSpace.transform`` and the estimator's ``predict_proba`` on a batch of one.
-Prints JSON (one row per channel count) with a breakdown of where the live path's time goes.
+synthetic EEG-like data (mixed coloured noise), or ``--model PATH`` times a real artifact.
+Then, interleaved in one loop (same machine state for all), for each chunk of ``--chunk``
+samples:
 
-    python benchmarks/tick.py [--seconds 6] [--chunk 16] [--support-vectors 2000]
+- ``live``: exact mode (``StreamEngine.process``) on the whole chunk: the chunk's time
+  (``live_chunk_us_*``) and that divided by the chunk size (``live_us_*``, the amortised cost
+  that sets throughput);
+- ``live_sample``: exact mode fed the same samples one call each: every sample's own time
+  (``live_sample_us_*``, the honest per-sample tail);
+- ``fast``: ``service.fast_mode`` (incremental tangent projection, float32 kernel) on the chunk;
+- ``baseline``: for every sample, the covariance of the whole window from scratch, pyriemann's
+  ``TangentSpace.transform`` and ``predict_proba`` on a batch of one (scikit-learn's estimator, or
+  the artifact's evaluator with ``--model``): each sample's own time (``baseline_us_*``) and, on
+  every 4th chunk, the chunk's total (``baseline_chunk_us_*``).
+
+Prints JSON (one row per channel count) with a per-stage breakdown of exact mode and of fast mode.
+
+    python benchmarks/tick.py [--seconds 6] [--chunk 16] [--support-vectors 2000] [--model PATH]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from pyriemann.estimation import Covariances
 from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
 from threadpoolctl import threadpool_limits
 
-from daemon.config import parse_config
-from daemon.engine import StreamEngine, batch_covariances, features, regularized
-from daemon.training import WindowSet, fit_windows
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's daemon package
+
+from daemon.config import parse_config  # noqa: E402
+from daemon.engine import StreamEngine, batch_covariances, features, regularized  # noqa: E402
+from daemon.model import load_model  # noqa: E402
+from daemon.training import WindowSet, fit_windows  # noqa: E402
 
 
 def synthetic_eeg(n: int, seconds: float, seed: int) -> np.ndarray:
@@ -49,77 +65,114 @@ def pct(a: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(a) * 1e6, q))
 
 
-def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int) -> dict:
-    res, engine = build_model(n, n_sv, seed)
-    model, est = res.model, res.trained.estimator
+def stats(prefix: str, values: list[float]) -> dict[str, float]:
+    return {f"{prefix}_p50": pct(values, 50), f"{prefix}_p99": pct(values, 99)}
+
+
+def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[float]]) -> None:
+    """The work of ``eng.process(x)`` (no abstentions) stage by stage, per sample of the chunk."""
+    s = time.perf_counter()
+    yy = eng.chain.process(x)
+    a = time.perf_counter()
+    raw, _ = eng.cov.update(yy)
+    b = time.perf_counter()
+    covs = regularized(raw, engine)
+    if eng.incremental is not None:
+        tv, _ = eng._incremental_features(raw, covs, np.ones(len(raw), dtype=bool))
+    else:
+        tv, _ = features(covs, "tangent", eng.tangent)
+    c = time.perf_counter()
+    p = eng.evaluator.predict_proba(tv)
+    d = time.perf_counter()
+    for row in p:
+        eng.stage.step(row)
+    e = time.perf_counter()
+    for k, v in zip(stages, (a - s, b - a, c - b, d - c, e - d), strict=True):
+        stages[k].append(v / len(x))
+
+
+def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: str | None = None) -> dict:
+    if model_path:
+        model = load_model(model_path)
+        n, engine = model.n_channels, model.engine
+        est = None
+    else:
+        res, engine = build_model(n, n_sv, seed)
+        model, est = res.model, res.trained.estimator
     w = engine.features.window
     data = synthetic_eeg(n, seconds + w / 160 + 1, seed + 1)
     live = StreamEngine(model, 160.0)
+    single = StreamEngine(model, 160.0)
     fast = StreamEngine(model, 160.0, fast=True)
-    probe = StreamEngine(model, 160.0)  # the same work, stage by stage, for the breakdown
+    probe = StreamEngine(model, 160.0)  # the same work, stage by stage, for the breakdowns
+    probe_fast = StreamEngine(model, 160.0, fast=True)
     warm = w + 160
-    for eng in (live, fast, probe):
+    for eng in (live, single, fast, probe, probe_fast):
         eng.process(data[:warm])
     # Baseline: pyriemann fitted at the same reference; covariance of the filtered window each sample.
     pts = PyriemannTangentSpace(metric="riemann").fit(model.reference[None])
     y = live.chain.__class__(n, 160.0, 160.0, tuple(engine.dsp.band), engine.dsp.order, engine.dsp.derivative)
     filtered = y.process(data)
     scm = Covariances("scm")
+    predict = est.predict_proba if est is not None else live.evaluator.predict_proba
 
-    live_t, fast_t, base_t = [], [], []
-    stages = {"dsp": [], "covariance": [], "tangent": [], "classifier": [], "decision": []}
-    pos = warm
+    chunk_t, sample_t, fast_t, base_t, base_chunk_t = [], [], [], [], []
+    names = ("dsp", "covariance", "tangent", "classifier", "decision")
+    stages = {k: [] for k in names}
+    stages_fast = {k: [] for k in names}
+    pos, k = warm, 0
     end = len(data) - chunk
-    n_base = 0
     while pos < end:
         x = data[pos : pos + chunk]
         t0 = time.perf_counter()
         live.process(x)
-        live_t.append((time.perf_counter() - t0) / chunk)
+        chunk_t.append(time.perf_counter() - t0)
+        for j in range(chunk):
+            t0 = time.perf_counter()
+            single.process(x[j : j + 1])
+            sample_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         fast.process(x)
         fast_t.append((time.perf_counter() - t0) / chunk)
-        s = time.perf_counter()
-        yy = probe.chain.process(x)
-        a = time.perf_counter()
-        covs, _ = probe.cov.update(yy)
-        b = time.perf_counter()
-        tv, _ = features(regularized(covs, engine), "tangent", probe.tangent)
-        c = time.perf_counter()
-        p = probe.evaluator.predict_proba(tv)
-        d = time.perf_counter()
-        for row in p:
-            probe.stage.step(row)
-        e = time.perf_counter()
-        for k, v in zip(stages, (a - s, b - a, c - b, d - c, e - d), strict=True):
-            stages[k].append(v / chunk)
-        # Baseline on one sample of this chunk (the window ending at it), every chunk.
-        for j in range(2):
+        staged(probe, x, engine, stages)
+        staged(probe_fast, x, engine, stages_fast)
+        # Baseline: every sample of every 4th chunk, two samples of the others.
+        total = 0.0
+        for j in range(chunk if k % 4 == 0 else 2):
             t = pos + j
             t0 = time.perf_counter()
             cov = scm.transform(filtered[t - w + 1 : t + 1].T[None])
             cov = regularized(cov, engine)
-            est.predict_proba(pts.transform(cov))
-            base_t.append(time.perf_counter() - t0)
-            n_base += 1
+            predict(pts.transform(cov))
+            dt = time.perf_counter() - t0
+            base_t.append(dt)
+            total += dt
+        if k % 4 == 0:
+            base_chunk_t.append(total)
         pos += chunk
+        k += 1
     row = {
         "channels": n,
         "features": n * (n + 1) // 2,
         "support_vectors": int(model.params["support_vectors"].shape[0]),
+        "model": model_path or "synthetic",
         "chunk": chunk,
-        "samples_live": len(live_t) * chunk,
-        "samples_baseline": n_base,
-        "live_us_p50": pct(live_t, 50),
-        "live_us_p99": pct(live_t, 99),
-        "fast_us_p50": pct(fast_t, 50),
-        "fast_us_p99": pct(fast_t, 99),
-        "baseline_us_p50": pct(base_t, 50),
-        "baseline_us_p99": pct(base_t, 99),
+        "samples_live": len(chunk_t) * chunk,
+        "samples_baseline": len(base_t),
+        **stats("live_us", [t / chunk for t in chunk_t]),
+        **stats("live_chunk_us", chunk_t),
+        **stats("live_sample_us", sample_t),
+        **stats("fast_us", fast_t),
+        **stats("baseline_us", base_t),
+        **stats("baseline_chunk_us", base_chunk_t),
         "breakdown_us_p50": {k: pct(v, 50) for k, v in stages.items()},
+        "breakdown_fast_us_p50": {k: pct(v, 50) for k, v in stages_fast.items()},
+        "fast_exact_refreshes_per_sample": probe_fast.incremental.refreshes / (len(chunk_t) * chunk + warm - w)
+        if probe_fast.incremental is not None else None,
     }
     row["speedup_p50"] = row["baseline_us_p50"] / row["live_us_p50"]
     row["speedup_fast_p50"] = row["baseline_us_p50"] / row["fast_us_p50"]
+    row["speedup_sample_p99"] = row["baseline_us_p99"] / row["live_sample_us_p99"]
     row["streams_per_core_live"] = 1e6 / (row["live_us_p50"] * 160)
     return row
 
@@ -130,11 +183,15 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=16, help="samples per chunk on the live path")
     ap.add_argument("--support-vectors", type=int, default=2000)
     ap.add_argument("--channels", type=int, nargs="+", default=[30, 64])
+    ap.add_argument("--model", help="time this model artifact (its channels) instead of synthetic models")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     with threadpool_limits(1):
-        rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed) for n in args.channels]
-    print(json.dumps({"benchmark": "tick", "blas_threads": 1, "rows": rows}, indent=2))
+        if args.model:
+            rows = [bench(0, 0, args.seconds, args.chunk, args.seed, args.model)]
+        else:
+            rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed) for n in args.channels]
+    print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": rows}, indent=2))
 
 
 if __name__ == "__main__":
