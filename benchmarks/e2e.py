@@ -8,7 +8,12 @@ would in production; this process publishes N streams in real time (chunks of 16
 dropped and every chunk's decision arrived, with decision latency p99 below
 ``--max-latency-ms`` (i.e. the daemon keeps up in real time rather than queueing).
 
-    python benchmarks/e2e.py [--seconds 6] [--levels 1 4 8 12 16 20 24]
+Defaults: the throughput sweep runs ``--workers`` daemon processes (default: one per core) on
+a subject-1 model trained on every ``--train-stride``-th window (4: about 2,000 support
+vectors); the latency of one stream with chunks of ``--latency-chunk`` (4) samples is measured
+with 1 worker and with ``--workers`` workers, and the JSON says which is which.
+
+    python benchmarks/e2e.py [--seconds 6] [--levels 1 4 8 12 16 20 24] [--model PATH] [--fast-mode]
 """
 
 from __future__ import annotations
@@ -67,13 +72,13 @@ class BaselineEngine(StreamEngine):
         return ChunkResult(np.asarray(proba).reshape(-1, 2), decisions, np.arange(len(x)))
 
 
-def make_model(path: Path) -> Model:
+def make_model(path: Path, stride: int = 4) -> Model:
     """A 64-channel model: subject 1 of EEGMMIDB when present (realistic support vectors)."""
     from daemon.offline.datasets import load_eegmmidb
     from daemon.offline.labelling import cue_labels
     from daemon.training import LabelledData, fit_model
 
-    engine = parse_config({"engine": {"features": {"train_stride": 8}}}, {}).engine
+    engine = parse_config({"engine": {"features": {"train_stride": stride}}}, {}).engine
     if (SHARED / "MNE-eegbci-data").is_dir():
         recs = load_eegmmidb(1, [3, 7], SHARED)
         items = []
@@ -164,7 +169,7 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
 
 
 async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_latency_ms, workers,
-                chunk=CHUNK):
+                chunk=CHUNK, fast=False):
     cmd = [sys.executable, __file__, "--role", "daemon", "--config", str(cfg_path)]
     if baseline:
         cmd.append("--baseline")
@@ -172,7 +177,8 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
     procs = [
         subprocess.Popen(cmd, stderr=subprocess.DEVNULL, env={
             **os.environ, "PYTHONPATH": str(ROOT), "INTENTD__SERVICE__WORKERS": str(workers),
-            "INTENTD__SERVICE__SHARD": str(k), "INTENTD__SERVICE__DAEMON_ID": f"bench-w{k}"})
+            "INTENTD__SERVICE__SHARD": str(k), "INTENTD__SERVICE__DAEMON_ID": f"bench-w{k}",
+            "INTENTD__SERVICE__FAST_MODE": "true" if fast else "false"})
         for k in range(workers)
     ]
     client = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
@@ -208,6 +214,9 @@ def main() -> int:
     ap.add_argument("--max-latency-ms", type=float, default=250.0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="daemon worker processes")
     ap.add_argument("--latency-chunk", type=int, default=4, help="chunk size of the latency run")
+    ap.add_argument("--train-stride", type=int, default=4, help="train on every N-th window (4: ~2,000 SVs)")
+    ap.add_argument("--model", help="serve this 64-channel artifact instead of training one")
+    ap.add_argument("--fast-mode", action="store_true", help="run intentd with service.fast_mode")
     args = ap.parse_args()
     if args.role == "daemon":
         return daemon_main(args)
@@ -220,35 +229,50 @@ def main() -> int:
     router = open_session(BusConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
-        model = make_model(tmpd / "model.npz")
-        model = load_model(tmpd / "model.npz")
+        if args.model:
+            model_path = Path(args.model).resolve()
+        else:
+            model_path = tmpd / "model.npz"
+            make_model(model_path, args.train_stride)
+        model = load_model(model_path)
         cfg = {"bus": {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False},
-               "service": {"model_dir": str(tmpd), "default_model": str(tmpd / "model.npz"),
+               "service": {"model_dir": str(tmpd), "default_model": str(model_path),
                            "log_level": "warning", "stale_after_s": 5.0, "close_after_s": 3.0}}
         (tmpd / "config.yaml").write_text(yaml.safe_dump(cfg))
         rng = np.random.default_rng(1)
         data = (rng.standard_normal((1600, 64)) * 20).astype(np.float32)
         channels = list(model.channels)
-        lat_best, rows = asyncio.run(sweep(port, tmpd / "config.yaml", False, args.levels, args.seconds, data,
-                                           channels, args.max_latency_ms, args.workers))
-        base_best, base_rows = asyncio.run(sweep(port, tmpd / "config.yaml", True, args.baseline_levels,
+        cfg_path = tmpd / "config.yaml"
+        lat_best, rows = asyncio.run(sweep(port, cfg_path, False, args.levels, args.seconds, data,
+                                           channels, args.max_latency_ms, args.workers, fast=args.fast_mode))
+        base_best, base_rows = asyncio.run(sweep(port, cfg_path, True, args.baseline_levels,
                                                  args.seconds, data, channels, args.max_latency_ms, args.workers))
-        # Latency of one stream with small chunks (what a low-latency publisher would send).
-        _, small = asyncio.run(sweep(port, tmpd / "config.yaml", False, [1], args.seconds, data, channels,
-                                     args.max_latency_ms, 1, args.latency_chunk))
-        _, small_base = asyncio.run(sweep(port, tmpd / "config.yaml", True, [1], args.seconds, data, channels,
-                                          args.max_latency_ms, 1, args.latency_chunk))
+        # Latency of one stream with small chunks (what a low-latency publisher would send),
+        # with 1 worker and with --workers workers.
+        latency = []
+        for workers in sorted({1, args.workers}):
+            _, small = asyncio.run(sweep(port, cfg_path, False, [1], args.seconds, data, channels,
+                                         args.max_latency_ms, workers, args.latency_chunk, args.fast_mode))
+            _, small_base = asyncio.run(sweep(port, cfg_path, True, [1], args.seconds, data, channels,
+                                              args.max_latency_ms, workers, args.latency_chunk))
+            latency.append({"workers": workers, "latency_ms_p50": small[0]["latency_ms_p50"],
+                            "latency_ms_p99": small[0]["latency_ms_p99"],
+                            "baseline_latency_ms_p50": small_base[0]["latency_ms_p50"],
+                            "baseline_latency_ms_p99": small_base[0]["latency_ms_p99"]})
+        main_lat = next(r for r in latency if r["workers"] == args.workers)
     router.close()
     print(json.dumps({
         "benchmark": "e2e",
         "channels": 64,
         "support_vectors": int(model.params["support_vectors"].shape[0]),
         "workers": args.workers,
+        "fast_mode": args.fast_mode,
         "latency_chunk": args.latency_chunk,
-        "latency_ms_p50": small[0]["latency_ms_p50"],
-        "latency_ms_p99": small[0]["latency_ms_p99"],
-        "baseline_latency_ms_p50": small_base[0]["latency_ms_p50"],
-        "baseline_latency_ms_p99": small_base[0]["latency_ms_p99"],
+        "latency_ms_p50": main_lat["latency_ms_p50"],
+        "latency_ms_p99": main_lat["latency_ms_p99"],
+        "baseline_latency_ms_p50": main_lat["baseline_latency_ms_p50"],
+        "baseline_latency_ms_p99": main_lat["baseline_latency_ms_p99"],
+        "latency_by_workers": latency,
         "throughput_chunk": CHUNK,
         "max_streams": lat_best,
         "baseline_max_streams": base_best,
