@@ -54,8 +54,10 @@ def test_rank_one_update_equals_eigh_including_deflation():
     y = np.array([0.5, -0.2, 0.3, 0.0, 1.0, 0.4])
     w2, v2, ok = rank_one_update(d, np.eye(6), y, 0.8)
     assert ok
-    np.testing.assert_allclose(w2, np.linalg.eigvalsh(np.diag(d) + 0.8 * np.outer(y, y)), atol=1e-14)
+    m = np.diag(d) + 0.8 * np.outer(y, y)
+    np.testing.assert_allclose(w2, np.linalg.eigvalsh(m), atol=1e-14)
     np.testing.assert_allclose(v2.T @ v2, np.eye(6), atol=1e-14)
+    np.testing.assert_allclose((v2 * w2) @ v2.T, m, atol=1e-14)  # the vectors, not only the values
 
 
 def test_incremental_equals_batch_without_ridge_and_bounded_with_it():

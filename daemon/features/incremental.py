@@ -29,7 +29,6 @@ from __future__ import annotations
 import numpy as np
 
 from daemon.features.covariance import replacement_kernel
-from daemon.features.eigupdate import log_from_update, rank_two_run
 from daemon.features.tangent import TangentSpace
 
 COND_FLOOR = 1e-10  # w_min / w_max below this: recompute (the update's relative accuracy is |M|-based)
@@ -68,6 +67,11 @@ class IncrementalTangent:
         self._kneg, self._kpos = float(k[0]) * scale, float(k[1]) * scale
         self._rot = r
         self.refreshes = 0  # exact recomputations (counted for the benchmarks and tests)
+        # numba is imported (and its cached kernels loaded) only when a stream uses fast mode,
+        # so exact mode's start-up does not pay for it.
+        from daemon.features.eigupdate import log_from_update, rank_two_run
+
+        self._rank_two_run, self._log_from_update = rank_two_run, log_from_update
         self.reset()
 
     def reset(self) -> None:
@@ -108,7 +112,7 @@ class IncrementalTangent:
                 stop += 1
             ws = np.empty((stop - i, self.tangent.n))
             vs = np.empty((stop - i, self.tangent.n, self.tangent.n))
-            done = rank_two_run(self._w, self._v, p_all[i:stop], q_all[i:stop], self._kpos, self._kneg, ws, vs)
+            done = self._rank_two_run(self._w, self._v, p_all[i:stop], q_all[i:stop], self._kpos, self._kneg, ws, vs)
             ws, vs = ws[:done], vs[:done]
             delta = shift[i : i + done] - self._shift0
             g, size = self._ridge_term(ws, vs, delta)
@@ -152,5 +156,5 @@ class IncrementalTangent:
 
     def _features(self, w: np.ndarray, v: np.ndarray, delta: np.ndarray, g: np.ndarray) -> np.ndarray:
         logm = np.empty(v.shape)
-        log_from_update(w, v, g, logm)
+        self._log_from_update(w, v, g, logm)
         return self.tangent.vectorize(logm)
