@@ -9,8 +9,8 @@ dropped and every chunk's decision arrived, with decision latency p99 below
 ``--max-latency-ms`` (i.e. the daemon keeps up in real time rather than queueing).
 
 Defaults: the throughput sweep runs ``--workers`` daemon processes (default: one per core) on
-a subject-1 model trained on every ``--train-stride``-th window (4: about 2,000 support
-vectors); the latency of one stream with chunks of ``--latency-chunk`` (4) samples is measured
+a subject-1 model trained on every ``--train-stride``-th window (4: 996 support vectors;
+``--model`` serves another artifact); the latency of one stream with chunks of ``--latency-chunk`` (4) samples is measured
 with 1 worker and with ``--workers`` workers, and the JSON says which is which.
 
     python benchmarks/e2e.py [--seconds 6] [--levels 1 4 8 12 16 20 24] [--model PATH] [--fast-mode]
@@ -151,7 +151,11 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
     lat = [t - sent_at[(name, d["seq"])] for name in names for t, d in recv.get(name, [])
            if (name, d["seq"]) in sent_at]
     got = sum(len(recv.get(name, [])) for name in names)
-    dropped = sum(sum(status.get(name, {}).get("samples_dropped", {}).values()) for name in names)
+    reasons: dict[str, int] = {}
+    for name in names:
+        for k, v in status.get(name, {}).get("samples_dropped", {}).items():
+            reasons[k] = reasons.get(k, 0) + v
+    dropped = sum(reasons.values())
     rejected = sum(sum(status.get(name, {}).get("chunks_rejected", {}).values()) for name in names)
     for p in pubs.values():
         p.undeclare()
@@ -163,6 +167,8 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
         "chunks_expected": n_chunks * n_streams,
         "decisions": got,
         "samples_dropped": dropped + rejected * chunk,
+        "dropped_by_reason": reasons,
+        "errors": sorted({e for name in names if (e := status.get(name, {}).get("error"))}),
         "latency_ms_p50": float(np.percentile(arr, 50)),
         "latency_ms_p99": float(np.percentile(arr, 99)),
     }
@@ -183,8 +189,18 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
     ]
     client = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
     rows, best = [], 0
+    tokens: set[str] = set()
+    loop = asyncio.get_running_loop()
+    live = client.liveliness().declare_subscriber(
+        "intentd/daemon/*", lambda s: loop.call_soon_threadsafe(tokens.add, str(s.key_expr)), history=True)
     try:
-        await asyncio.sleep(3.0)
+        # Every worker is up and subscribed (a fixed sleep lost the descriptions on a loaded machine).
+        deadline = time.monotonic() + 90
+        while len(tokens) < workers:
+            if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                raise RuntimeError(f"daemon not ready ({len(tokens)} of {workers} workers)")
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.5)
         for n in levels:
             row = await run_level(client, n, seconds, data, channels, chunk)
             row["sustained"] = (row["samples_dropped"] == 0 and row["decisions"] == row["chunks_expected"]
@@ -196,6 +212,7 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
             best = n
             await asyncio.sleep(1.0)
     finally:
+        live.undeclare()
         for proc in procs:
             proc.terminate()
             proc.wait(timeout=10)
@@ -214,7 +231,8 @@ def main() -> int:
     ap.add_argument("--max-latency-ms", type=float, default=250.0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="daemon worker processes")
     ap.add_argument("--latency-chunk", type=int, default=4, help="chunk size of the latency run")
-    ap.add_argument("--train-stride", type=int, default=4, help="train on every N-th window (4: ~2,000 SVs)")
+    ap.add_argument("--train-stride", type=int, default=4,
+                    help="train on every N-th window (subject 1: 4 gives 996 SVs, 8 gives 897)")
     ap.add_argument("--model", help="serve this 64-channel artifact instead of training one")
     ap.add_argument("--fast-mode", action="store_true", help="run intentd with service.fast_mode")
     args = ap.parse_args()
