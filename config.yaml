@@ -37,8 +37,8 @@ engine:  # signal path and classifier
     shrinkage: 0.05
     # recompute the running sums exactly every N samples (drift control) (int; >= 1, <= 1000000)
     refresh_every: 4096
-    # live tangent projection: update the whitened eigen-decomposition by rank-two steps and recompute it exactly every N samples (1 = eigh every sample) (int; >= 1, <= 100000)
-    eig_refresh_every: 64
+    # fast mode only: update the whitened eigen-decomposition by rank-two steps and recompute it exactly every N samples (1 = eigh every sample, as in exact mode; see docs/performance.md) (int; >= 1, <= 100000)
+    eig_refresh_every: 1
     # use every N-th window for training (neighbours are near duplicates) (int; >= 1, <= 1024)
     train_stride: 8
   classifier:  # classifier
@@ -108,7 +108,7 @@ service:  # daemon behaviour
   watchdog: true
   # BLAS threads of the live path (1: scale with processes) (int; >= 1, <= 256)
   blas_threads: 1
-  # float32 kernel evaluation (documented error bound, see docs/performance.md) (bool)
+  # float32 kernel products and the incremental tangent projection (measured error bound, see docs/performance.md); off = exact mode (bool)
   fast_mode: false
   # id of this daemon (liveliness token); default host-pid (str | None)
   daemon_id: null

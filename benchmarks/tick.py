@@ -10,7 +10,8 @@ samples:
   that sets throughput);
 - ``live_sample``: exact mode fed the same samples one call each: every sample's own time
   (``live_sample_us_*``, the honest per-sample tail);
-- ``fast``: ``service.fast_mode`` (incremental tangent projection, float32 kernel) on the chunk;
+- ``fast``: ``service.fast_mode`` (float32 kernel; with ``--eig-refresh-every N`` > 1 also the
+  incremental tangent projection) on the chunk;
 - ``baseline``: for every sample, the covariance of the whole window from scratch, pyriemann's
   ``TangentSpace.transform`` and ``predict_proba`` on a batch of one (scikit-learn's estimator, or
   the artifact's evaluator with ``--model``): each sample's own time (``baseline_us_*``) and, on
@@ -19,11 +20,13 @@ samples:
 Prints JSON (one row per channel count) with a per-stage breakdown of exact mode and of fast mode.
 
     python benchmarks/tick.py [--seconds 6] [--chunk 16] [--support-vectors 2000] [--model PATH]
+                              [--eig-refresh-every 64]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -42,11 +45,14 @@ from daemon.model import load_model  # noqa: E402
 from daemon.training import WindowSet, fit_windows  # noqa: E402
 
 
-def synthetic_eeg(n: int, seconds: float, seed: int) -> np.ndarray:
+def synthetic_eeg(n: int, seconds: float, seed: int, mixing_seed: int | None = None) -> np.ndarray:
+    """Mixed coloured noise; ``mixing_seed`` fixes the mixing (the same head) across recordings."""
     rng = np.random.default_rng(seed)
     t = int(seconds * 160)
     sources = np.cumsum(rng.standard_normal((t, n)), axis=0) * 0.1 + rng.standard_normal((t, n)) * 5
     mixing = np.eye(n) + 0.3 * rng.standard_normal((n, n))
+    if mixing_seed is not None:
+        mixing = np.eye(n) + 0.3 * np.random.default_rng(mixing_seed).standard_normal((n, n))
     return sources @ mixing.T
 
 
@@ -91,7 +97,16 @@ def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[floa
         stages[k].append(v / len(x))
 
 
-def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: str | None = None) -> dict:
+def with_refresh(model, every: int | None):
+    """The model with ``features.eig_refresh_every`` set (fast mode's incremental projection)."""
+    if every is None:
+        return model
+    f = model.engine.features.model_copy(update={"eig_refresh_every": every})
+    return dataclasses.replace(model, engine=model.engine.model_copy(update={"features": f}))
+
+
+def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: str | None = None,
+          eig_refresh_every: int | None = None) -> dict:
     if model_path:
         model = load_model(model_path)
         n, engine = model.n_channels, model.engine
@@ -100,12 +115,14 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
         res, engine = build_model(n, n_sv, seed)
         model, est = res.model, res.trained.estimator
     w = engine.features.window
-    data = synthetic_eeg(n, seconds + w / 160 + 1, seed + 1)
+    # New sources through the training data's mixing: the same person, a later stretch.
+    data = synthetic_eeg(n, seconds + w / 160 + 1, seed + 1, mixing_seed=seed)
     live = StreamEngine(model, 160.0)
     single = StreamEngine(model, 160.0)
-    fast = StreamEngine(model, 160.0, fast=True)
+    fast_model = with_refresh(model, eig_refresh_every)
+    fast = StreamEngine(fast_model, 160.0, fast=True)
     probe = StreamEngine(model, 160.0)  # the same work, stage by stage, for the breakdowns
-    probe_fast = StreamEngine(model, 160.0, fast=True)
+    probe_fast = StreamEngine(fast_model, 160.0, fast=True)
     warm = w + 160
     for eng in (live, single, fast, probe, probe_fast):
         eng.process(data[:warm])
@@ -157,6 +174,7 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
         "support_vectors": int(model.params["support_vectors"].shape[0]),
         "model": model_path or "synthetic",
         "chunk": chunk,
+        "fast_eig_refresh_every": fast_model.engine.features.eig_refresh_every,
         "samples_live": len(chunk_t) * chunk,
         "samples_baseline": len(base_t),
         **stats("live_us", [t / chunk for t in chunk_t]),
@@ -184,13 +202,16 @@ def main() -> None:
     ap.add_argument("--support-vectors", type=int, default=2000)
     ap.add_argument("--channels", type=int, nargs="+", default=[30, 64])
     ap.add_argument("--model", help="time this model artifact (its channels) instead of synthetic models")
+    ap.add_argument("--eig-refresh-every", type=int, default=None,
+                    help="fast mode's features.eig_refresh_every (default: the model's; > 1 = incremental projection)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     with threadpool_limits(1):
         if args.model:
-            rows = [bench(0, 0, args.seconds, args.chunk, args.seed, args.model)]
+            rows = [bench(0, 0, args.seconds, args.chunk, args.seed, args.model, args.eig_refresh_every)]
         else:
-            rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed) for n in args.channels]
+            rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed, None, args.eig_refresh_every)
+                    for n in args.channels]
     print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": rows}, indent=2))
 
 

@@ -1,5 +1,7 @@
 """The incremental tangent projection (rank-two eigen-updates) against the batch projection."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
@@ -129,16 +131,20 @@ def test_incremental_drift_after_one_simulated_hour():
 
 @pytest.mark.realdata
 def test_engine_fast_path_uses_the_incremental_projection(shared_data):
-    """The engine in fast mode (incremental projection + float32 kernel) against exact mode on
-    S001R07, including a NaN gap and a dead electrode (the chain restarts: exact refresh, then
-    updates again): the same abstentions, probabilities within the fast-mode bound."""
+    """The engine in fast mode with ``eig_refresh_every = 64`` (incremental projection + float32
+    kernel) against exact mode on S001R07, including a NaN gap and a dead electrode (the chain
+    restarts: exact refresh, then updates again): the same abstentions, probabilities within
+    the bound. The default (1) keeps eigh in fast mode too."""
     res = trained(shared_data)
+    assert StreamEngine(res.model, 160.0, fast=True).incremental is None
+    f = res.model.engine.features.model_copy(update={"eig_refresh_every": 64})
+    model = dataclasses.replace(res.model, engine=res.model.engine.model_copy(update={"features": f}))
     rec = recording(shared_data, 1, 7)
     data = rec.data[:4000].copy()
     data[1500:1510] = np.nan
     data[2600:3000, 5] = 0.0  # dead electrode: flat windows abstain and break the chain
     with threadpool_limits(1):
-        fast, exact = StreamEngine(res.model, rec.sfreq, fast=True), StreamEngine(res.model, rec.sfreq)
+        fast, exact = StreamEngine(model, rec.sfreq, fast=True), StreamEngine(res.model, rec.sfreq)
         assert fast.incremental is not None and exact.incremental is None
         pa, pb = [], []
         for s in range(0, len(data), 16):

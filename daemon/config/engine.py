@@ -38,9 +38,9 @@ class FeatureConfig(Section):
         4096, ge=1, le=1_000_000, description="recompute the running sums exactly every N samples (drift control)"
     )
     eig_refresh_every: int = Field(
-        64, ge=1, le=100_000,
-        description="fast mode's tangent projection: update the whitened eigen-decomposition by rank-two steps "
-        "and recompute it exactly every N samples (1 = eigh every sample, as in exact mode)",
+        1, ge=1, le=100_000,
+        description="fast mode only: update the whitened eigen-decomposition by rank-two steps and recompute "
+        "it exactly every N samples (1 = eigh every sample, as in exact mode; see docs/performance.md)",
     )
     train_stride: int = Field(
         8, ge=1, le=1024, description="use every N-th window for training (neighbours are near duplicates)"
