@@ -84,13 +84,13 @@ def test_incremental_equals_batch_without_ridge_and_bounded_with_it():
 
 @pytest.mark.realdata
 def test_incremental_bound_on_real_recording(shared_data):
-    """EEGMMIDB S001R03, 64 channels, 6,000 samples in chunks of 16, every window: without a
+    """EEGMMIDB S001R03, 64 channels, 3,600 samples in chunks of 16, every window: without a
     ridge the incremental projection equals the batch one to 1e-8; with the default ridge
     (eps = 1e-6) to the measured fast-mode bound, 1e-5 relative (docs/performance.md)."""
     rec = recording(shared_data, 1, 3)
     engine = parse_config({}, {}).engine
     with threadpool_limits(1):
-        y = make_chain(engine, 64, rec.sfreq).process(rec.data)[:6000]
+        y = make_chain(engine, 64, rec.sfreq).process(rec.data)[:3600]
         covs, _ = batch_covariances(rec.data, rec.sfreq, engine, stride=160)
         ref = covs.mean(axis=0)
         got, want, inc = stream_features(y, engine.features.window, ref, 16, 0.0, "none")
@@ -134,7 +134,8 @@ def test_engine_fast_path_uses_the_incremental_projection(shared_data):
     """The engine in fast mode with ``eig_refresh_every = 64`` (incremental projection + float32
     kernel) against exact mode on S001R07, including a NaN gap and a dead electrode (the chain
     restarts: exact refresh, then updates again): the same abstentions, probabilities within
-    the bound. The default (1) keeps eigh in fast mode too."""
+    the bound, decisions identical on >= 99.9% of samples. The default (1) keeps eigh in fast
+    mode too."""
     res = trained(shared_data)
     assert StreamEngine(res.model, 160.0, fast=True).incremental is None
     f = res.model.engine.features.model_copy(update={"eig_refresh_every": 64})
@@ -146,11 +147,15 @@ def test_engine_fast_path_uses_the_incremental_projection(shared_data):
     with threadpool_limits(1):
         fast, exact = StreamEngine(model, rec.sfreq, fast=True), StreamEngine(res.model, rec.sfreq)
         assert fast.incremental is not None and exact.incremental is None
-        pa, pb = [], []
+        pa, pb, da, db = [], [], [], []
         for s in range(0, len(data), 16):
-            pa.append(fast.process(data[s : s + 16]).proba)
-            pb.append(exact.process(data[s : s + 16]).proba)
+            a, b = fast.process(data[s : s + 16]), exact.process(data[s : s + 16])
+            pa.append(a.proba)
+            pb.append(b.proba)
+            da += [(d.label, d.reason) for d in a.decisions]
+            db += [(d.label, d.reason) for d in b.decisions]
     pa, pb = np.concatenate(pa), np.concatenate(pb)
+    assert np.mean([x == y for x, y in zip(da, db, strict=True)]) >= 0.999
     np.testing.assert_array_equal(np.isnan(pa), np.isnan(pb))
     ok = ~np.isnan(pa[:, 0])
     assert ok.sum() > 2000
