@@ -287,11 +287,9 @@ class StreamEngine:
         k = len(raw)
         f = self.engine.features
         _, shift = ridge(raw[ok], f.regularization, f.eps, f.shrinkage)
-        rows = np.flatnonzero(ok)
-        chained = st.full[len(st.full) - k :][rows].copy()
-        chained[1:] &= np.diff(rows) == 1  # a skipped (flat) window breaks the chain
-        centred = st.centred[len(st.full) - k :][rows]
-        return self.incremental.transform(covs[ok], shift, centred, chained, (id(self.cov), self.cov.resets))
+        rows = np.flatnonzero(ok) + len(st.full) - k  # skipped (flat) windows break the chain
+        return self.incremental.transform(covs[ok], shift, st.centred[rows], st.full[rows], st.serial[rows],
+                                          (id(self.cov), self.cov.resets))
 
     def process(self, x: np.ndarray) -> ChunkResult:
         x = np.asarray(x, dtype=np.float64)

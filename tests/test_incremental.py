@@ -29,7 +29,8 @@ def stream_features(y, window, reference, chunk, eps=1e-6, method="eps", shrinka
             continue
         reg = regularize(c[complete], method, eps, shrinkage)
         _, shift = ridge(c[complete], method, eps, shrinkage)
-        t, valid = inc.transform(reg, shift, st.centred[complete], st.full[complete], (id(sc), sc.resets))
+        t, valid = inc.transform(reg, shift, st.centred[complete], st.full[complete], st.serial[complete],
+                                 (id(sc), sc.resets))
         assert valid.all()
         got.append(t)
         want.append(features(reg, "tangent", ts)[0])
@@ -121,7 +122,7 @@ def test_incremental_drift_after_one_simulated_hour():
         st = sc.steps
         reg = c[complete]
         t, valid = inc.transform(reg, np.zeros(len(reg)), st.centred[complete], st.full[complete],
-                                 (id(sc), sc.resets))
+                                 st.serial[complete], (id(sc), sc.resets))
         assert valid.all()
         if k % 30 == 29:  # compare a sample of the windows (the batch eigh is the slow part)
             worst = max(worst, rel_err(t[-100:], features(reg[-100:], "tangent", ts)[0]).max())
@@ -161,6 +162,27 @@ def test_engine_fast_path_uses_the_incremental_projection(shared_data):
     assert ok.sum() > 2000
     assert np.abs(pa[ok] - pb[ok]).max() < 1e-5
     assert 3 <= fast.incremental.refreshes < ok.sum() / 8
+
+
+def test_windows_not_shown_to_the_projection_break_the_chain():
+    """Chunks whose windows were never projected (all flat, say) between two calls: the next
+    call starts from an exact decomposition, not from the stale one (sample numbers differ)."""
+    rng = np.random.default_rng(4)
+    n, w = 6, 64
+    x = rng.standard_normal((600, n)) @ rng.standard_normal((n, n))
+    sc = SlidingCovariance(n, w)
+    sc.record_factors = True
+    ts = TangentSpace(np.cov(x[:w].T, bias=True))
+    inc = IncrementalTangent(ts, w, 1.0, refresh_every=10**6)
+    sc.update(x[:100])
+    for s in range(100, 600, 20):
+        c, _ = sc.update(x[s : s + 20])
+        st = sc.steps
+        if 200 <= s < 260:
+            continue  # these windows are not projected
+        t, _ = inc.transform(c, np.zeros(len(c)), st.centred, st.full, st.serial, (id(sc), sc.resets))
+        assert rel_err(t, features(c, "tangent", ts)[0]).max() < 1e-10, s
+    assert inc.refreshes == 2
 
 
 def test_make_covariance_does_not_record_unless_asked():

@@ -37,11 +37,13 @@ class RankTwoSteps:
     """The rank-two step of each row of the last ``update(x)`` (see the module docstring).
 
     ``centred`` (B, n, 2): [u, v] per row; ``full`` (B,): the window was full before the row
-    (only then is the step a replacement); ``last``: the last row's covariance (identifies it).
+    (only then is the step a replacement); ``serial`` (B,): each row's sample number (counted
+    since the object was made, across resets); ``last``: the last row's covariance.
     """
 
     centred: np.ndarray
     full: np.ndarray
+    serial: np.ndarray
     last: np.ndarray
 
 
@@ -95,6 +97,7 @@ class SlidingCovariance:
         self.record_factors = False
         self.steps: RankTwoSteps | None = None
         self.resets = 0  # a window after a reset does not continue the one before it
+        self.serial = 0  # samples pushed since construction (never reset)
         self.reset()
 
     def reset(self) -> None:
@@ -131,6 +134,7 @@ class SlidingCovariance:
         centred = np.empty((b, self.n, 2)) if record else None
         full = np.empty(b, dtype=bool) if record else None
         self.steps = None
+        first = self.serial + 1
         start = 0
         while start < b:
             # Split so that a refresh happens exactly every refresh_every samples.
@@ -146,7 +150,7 @@ class SlidingCovariance:
                 self._refresh()
             start = stop
         if record:
-            self.steps = RankTwoSteps(centred, full, covs[-1])
+            self.steps = RankTwoSteps(centred, full, first + np.arange(b), covs[-1])
         return covs, complete
 
     def _steps(self, x: np.ndarray, centred: np.ndarray, full: np.ndarray) -> None:
@@ -170,6 +174,7 @@ class SlidingCovariance:
         filled = self._filled + np.arange(1, b + 1)
         self._filled = min(self.window, self._filled + b)
         self._since_refresh += b
+        self.serial += b
         return old, filled
 
     def _update_block(self, x: np.ndarray, out: np.ndarray, complete: np.ndarray) -> None:

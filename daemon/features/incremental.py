@@ -80,16 +80,20 @@ class IncrementalTangent:
         self._shift0 = 0.0
         self._age = 0
         self._token: object = None
+        self._last = -2  # sample number of the last row seen
 
     def transform(
-        self, covs: np.ndarray, shift: np.ndarray, centred: np.ndarray, chained: np.ndarray, token: object,
+        self, covs: np.ndarray, shift: np.ndarray, centred: np.ndarray, full: np.ndarray, serial: np.ndarray,
+        token: object,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Tangent vectors and validity of K consecutive windows, as ``TangentSpace.transform``.
 
         ``covs`` (K, n, n) regularised covariances, ``shift`` (K,) their ridge ``a``,
-        ``centred`` (K, n, 2) each window's step [u, v] from the window before it, ``chained``
-        (K,) whether row k's window is the one after row k-1's (row 0: after the last row of the
-        previous call with the same ``token``, which identifies the stream's covariance state).
+        ``centred`` (K, n, 2) each window's step [u, v] from the window before it, ``full`` (K,)
+        whether that window was full (the step is a replacement), ``serial`` (K,) the windows'
+        sample numbers: a row continues the decomposition only when its number follows the
+        previous row's (or the last row of the previous call with the same ``token``, which
+        identifies the stream's covariance state).
         """
         k_rows = len(covs)
         out = np.full((k_rows, self.tangent.n_features), np.nan)
@@ -97,6 +101,10 @@ class IncrementalTangent:
         if token != self._token:
             self.reset()
             self._token = token
+        serial = np.asarray(serial, dtype=np.int64)
+        chained = np.asarray(full, dtype=bool) & (np.diff(serial, prepend=self._last) == 1)
+        if k_rows:
+            self._last = int(serial[-1])
         # The rank-two factors, whitened: p_i, q_i with  M_i - M_{i-1} = kpos p p^T + kneg q q^T.
         pq = (centred @ self._rot).transpose(0, 2, 1) @ self.tangent.isqrt  # (K, 2, n)
         q_all, p_all = np.ascontiguousarray(pq[:, 0]), np.ascontiguousarray(pq[:, 1])
