@@ -49,7 +49,7 @@ class BaselineEngine(StreamEngine):
     scratch, a fresh tangent projection (P^-1/2 recomputed, as pyriemann's transform does) and
     the classifier on a batch of one. Same DSP and decision stage, same outputs."""
 
-    def process(self, x):
+    def process(self, x, t0=None):  # noqa: ARG002 - same signature as the live engine
         from daemon.engine import ChunkResult
 
         x = np.asarray(x, dtype=np.float64)
