@@ -26,6 +26,7 @@ from daemon.model import ArtifactError, load_model
 from daemon.model.artifact import _content_id, _sha
 from daemon.wire import (
     Decision,
+    Directive,
     EStop,
     Marker,
     RobotState,
@@ -126,6 +127,10 @@ EXAMPLES: dict[str, tuple[type, dict[str, Any]]] = {
     "decision": (Decision, {"version": 1, "type": "decision", "stream": "s01", "label": "right", "p_left": 0.12,
                             "p_right": 0.88, "reason": "ok", "votes_left": 2, "votes_right": 5, "seq": 48320,
                             "t_source": 1.0, "t_published": 1.002, "model_id": "sha256:x", "daemon": "d1"}),
+    "directive": (Directive, {"version": 1, "type": "directive", "id": "0f" * 16, "stream": "s01", "side": "left",
+                              "probability": 0.91, "evidence": 3.2, "rise_s": 0.7, "mode": "cued", "seq": 48320,
+                              "t_source": 1.0, "t_published": 1.002, "cue": "go", "t_cue": 0.4,
+                              "model_id": "sha256:x", "daemon": "d1"}),
     "estop": (EStop, {"version": 1, "type": "estop", "engage": True, "reason": "operator"}),
     "robot_state": (RobotState, {"version": 1, "type": "robot_state", "t": 1.0, "task": "reach", "target": "right",
                                  "ee_pos": [0.5, -0.3, 0.2], "q": [0.0] * 7, "qd": [0.0] * 7, "holding": False,
@@ -188,7 +193,7 @@ _SAFETY = None
 
 
 def robot_commands_target(data: bytes) -> str:
-    """Decisions and e-stops through the robot adapter's safety gate (never raises)."""
+    """Decisions, directives and e-stops through the robot adapter's safety gate (never raises)."""
     global _SAFETY
     from adapters.robot.safety import SafetyMonitor
 
@@ -196,18 +201,21 @@ def robot_commands_target(data: bytes) -> str:
         _SAFETY = SafetyMonitor(RobotConfig())
     mon = _SAFETY
     b = Bytes(data)
-    kind = b.byte() % 2
+    kind = b.byte() % 3
     before = sum(mon.refused.values())
     if kind == 0:
         payload = json_input(b, {**EXAMPLES["decision"][1], "t_published": 1000.0})
-        out = mon.on_decision(payload, now=0.0, wall=1000.0 + (b.byte() - 128) / 32.0)
+        mon.on_decision(payload, now=0.0, wall=1000.0 + (b.byte() - 128) / 32.0)
+    elif kind == 2:
+        payload = json_input(b, {**EXAMPLES["directive"][1], "t_published": 1000.0})
+        out = mon.on_directive(payload, wall=1000.0 + (b.byte() - 128) / 32.0)
         if out is not None:
             mon.actionable(out)
     else:
         mon.on_estop(json_input(b, EXAMPLES["estop"][1]))
         mon.estop = None
     refused = sum(mon.refused.values()) - before
-    return f"rejected:{'estop' if kind else 'decision'}" if refused else "ok"
+    return f"rejected:{('decision', 'estop', 'directive')[kind]}" if refused else "ok"
 
 
 def config_target(data: bytes) -> str:

@@ -7,7 +7,7 @@ import socket
 
 import numpy as np
 
-from adapters.robot.demo import make_decision
+from adapters.robot.demo import make_decision, make_directive
 from adapters.robot.sim import RobotSim
 from daemon.config import RobotConfig
 
@@ -43,12 +43,28 @@ def decision_json(label: str, t_published: float, seq: int = 0, daemon: str = "d
     return json.dumps(msg).encode()
 
 
+def directive_json(side: str, t_published: float, directive_id: str = "ab" * 16, daemon: str = "d1",
+                   **fields) -> bytes:
+    """A self-paced directive exactly as docs/wire.md shows it, written by hand."""
+    msg = {
+        "version": 1, "type": "directive", "id": directive_id, "stream": "subject01", "side": side,
+        "probability": 0.88, "evidence": 3.1, "rise_s": 0.6, "mode": "self_paced", "seq": 4800,
+        "t_source": t_published - 0.002, "t_published": t_published, "cue": None, "t_cue": None,
+        "model_id": "sha256:test", "daemon": daemon,
+    }
+    msg.update(fields)
+    return json.dumps(msg).encode()
+
+
 def feed(sim: RobotSim, label: str, seconds: float, hz: float = 10.0, stop=None) -> None:
-    """Tick ``seconds`` of sim time while a daemon publishes ``label`` at ``hz``."""
+    """Tick ``seconds`` of sim time while a daemon publishes ``label`` at ``hz``; a left/right
+    ``label`` commits once: one directive (fresh id) after the first decision, as the daemon does."""
     period = max(1, round(1.0 / (hz * sim.dt)))
     for k in range(round(seconds / sim.dt)):
         if k % period == 0:
             sim.handle_decision(make_decision(label, sim.wall_clock(), k, daemon="d1").encode())
+            if k == 0 and label != "none":
+                sim.handle_directive(make_directive(label, sim.wall_clock(), k, daemon="d1").encode())
         sim.tick()
         if stop is not None and stop(sim):
             return

@@ -27,7 +27,7 @@ from daemon.service.daemon import IntentService
 from daemon.wire import encode_chunk
 from tests.conftest import free_port
 from tests.hardening_fixtures import ROOT, publish_realtime, start_router, stop_router
-from tests.robot_fixtures import decision_json, stop_time
+from tests.robot_fixtures import decision_json, directive_json, stop_time
 from tests.service_fixtures import Collector, client_bus, running_system, service_config
 from tests.tiny_model import CHANNELS, synthetic, tiny_model
 
@@ -348,6 +348,7 @@ def test_robot_control_fault_stops_smoothly_and_is_reported(monkeypatch):
         runner = asyncio.create_task(adapter.run(stop))
         token = daemon_z.liveliness().declare_token("intentd/daemon/d1")
         pub = daemon_z.declare_publisher("intentd/subject01/decision")
+        directives = daemon_z.declare_publisher("intentd/subject01/directive")
         await asyncio.sleep(0.3)
         sim, seq = adapter.sim, 0
 
@@ -357,6 +358,8 @@ def test_robot_control_fault_stops_smoothly_and_is_reported(monkeypatch):
             while time.monotonic() < t_end and not (until and until()):
                 seq += 16
                 pub.put(decision_json(label, time.time(), seq))
+                if seq == 16 and label != "none":
+                    directives.put(directive_json(label, time.time(), "1" * 32))
                 await asyncio.sleep(0.1)
 
         await decide("right", 3.0, until=lambda: moving(adapter, 0.1))
@@ -368,15 +371,17 @@ def test_robot_control_fault_stops_smoothly_and_is_reported(monkeypatch):
 
         monkeypatch.setattr(sim.controller, "step", failing)
         await decide("none", 1.0)
-        # Old decisions (published 5 s ago) are refused and do not restart anything.
+        # Old decisions and directives (published 5 s ago) are refused and do not restart anything.
         monkeypatch.setattr(sim.controller, "step", step)
-        old = sim.safety.refused["too_old"]
-        for _ in range(5):
+        old = sim.safety.refused["too_old"] + sim.safety.refused["directive_too_old"]
+        for k in range(5):
             seq += 16
             pub.put(decision_json("left", time.time() - 5.0, seq))
+            directives.put(directive_json("left", time.time() - 5.0, f"{k + 2:032x}"))
         await asyncio.sleep(0.3)
-        injected["too_old"] = sim.safety.refused["too_old"] - old
+        injected["too_old"] = sim.safety.refused["too_old"] + sim.safety.refused["directive_too_old"] - old
         token.undeclare()
+        directives.undeclare()
         pub.undeclare()
         stop.set()
         return await runner
@@ -396,7 +401,7 @@ def test_robot_control_fault_stops_smoothly_and_is_reported(monkeypatch):
     assert stop_time(tl["t"], tl["qd"], i0, 1e-2) <= 0.2
     faulted = [s for s in states if s["stopped"] and (s["reason"] or "").startswith("fault")]
     assert faulted and "injected" in faulted[-1]["reason"]
-    assert summary["fault"].startswith("FloatingPointError") and injected["too_old"] == 5
+    assert summary["fault"].startswith("FloatingPointError") and injected["too_old"] == 10
     assert len(summary["fetches"]) == 1  # the old "left" decisions started nothing
 
 
@@ -417,6 +422,8 @@ def test_robot_adapter_survives_an_exception_escaping_the_tick(monkeypatch):
             seq += 16
             label = "right" if "i" not in injected else "none"
             sim.handle_decision(decision_json(label, time.time(), seq))
+            if seq == 16:
+                sim.handle_directive(directive_json(label, time.time()))
             if "i" not in injected and moving(adapter, 0.1):
                 injected["i"] = len(sim.telemetry.t)
 

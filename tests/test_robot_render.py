@@ -18,7 +18,7 @@ RENDER_SCRIPT = r"""
 import os, sys
 os.environ["MUJOCO_GL"] = sys.argv[1]
 from pathlib import Path
-from adapters.robot.demo import make_decision
+from adapters.robot.demo import make_decision, make_directive
 from adapters.robot.render import FrameRecorder
 from adapters.robot.sim import RobotSim
 from daemon.config import RobotConfig
@@ -27,6 +27,7 @@ out = Path(sys.argv[2])
 sim = RobotSim(RobotConfig(require_liveliness=False))
 rec = FrameRecorder(sim.model, 160, 120, fps=5.0)
 sim.handle_decision(make_decision("left", sim.wall_clock(), 1).encode())
+sim.handle_directive(make_directive("left", sim.wall_clock(), 1).encode())
 for k in range(int(1.0 / sim.dt)):
     if k % 50 == 0:
         sim.handle_decision(make_decision("left", sim.wall_clock(), k).encode())

@@ -8,8 +8,16 @@ import json
 import numpy as np
 import pytest
 
+from adapters.robot.demo import make_decision
 from adapters.robot.safety import SafetyMonitor
-from tests.robot_fixtures import decision_json, feed, live_sim, robot_config, stop_time
+from tests.robot_fixtures import (
+    decision_json,
+    directive_json,
+    feed,
+    live_sim,
+    robot_config,
+    stop_time,
+)
 
 NOW = 1_765_590_302.0
 
@@ -40,14 +48,83 @@ def test_refused_decisions_are_counted(payload, kind, caplog):
 
 def test_confidence_rules():
     mon = SafetyMonitor(robot_config(min_probability=0.8))
-    d = mon.on_decision(decision_json("right", NOW), now=0.0, wall=NOW)
+    mon.on_liveliness("intentd/daemon/d1", True)
+    d = mon.on_directive(directive_json("right", NOW, "01" * 16), wall=NOW)
     assert d is not None and mon.actionable(d) == "right"
-    d = mon.on_decision(decision_json("right", NOW, p_left=0.3, p_right=0.7), now=0.0, wall=NOW)
+    d = mon.on_directive(directive_json("right", NOW, "02" * 16, probability=0.7), wall=NOW)
     assert mon.actionable(d) is None and mon.refused["low_probability"] == 1
-    d = mon.on_decision(decision_json("right", NOW, reason="no_majority"), now=0.0, wall=NOW)
-    assert mon.actionable(d) is None
+    d = mon.on_directive(directive_json("none", NOW, "03" * 16, mode="cued", cue="go", t_cue=NOW - 1), wall=NOW)
+    assert d is not None and mon.actionable(d) is None
     d = mon.on_decision(decision_json("none", NOW), now=0.0, wall=NOW)
-    assert d is not None and mon.actionable(d) is None and mon.last_decision_t == 0.0
+    assert d is not None and mon.last_decision_t == 0.0
+
+
+@pytest.mark.parametrize(
+    ("payload", "kind"),
+    [
+        (b"{nope", "directive_malformed"),
+        (directive_json("right", NOW, "xyz"), "directive_value"),  # not a uuid4 hex
+        (directive_json("none", NOW), "directive_value"),  # self-paced directives name a side
+        (directive_json("left", NOW, mode="cued"), "directive_value"),  # cued ones name their cue
+        (directive_json("left", NOW, probability=1.2), "directive_value"),
+        (directive_json("left", NOW, rise_s=-0.1), "directive_value"),
+        (directive_json("right", NOW - 5.0), "directive_too_old"),
+        (directive_json("right", NOW + 5.0), "directive_future"),
+        (directive_json("right", NOW, daemon="gone"), "directive_not_alive"),
+    ],
+)
+def test_refused_directives_are_counted(payload, kind):
+    mon = SafetyMonitor(robot_config())
+    mon.on_liveliness("intentd/daemon/d1", True)
+    assert mon.on_directive(payload, wall=NOW) is None
+    assert mon.refused == {kind: 1} and mon.directives_accepted == 0
+
+
+def test_a_repeated_directive_id_is_acted_on_once():
+    sim = live_sim()
+    sim.handle_decision(decision_json("none", sim.wall_clock()))
+    once = directive_json("left", sim.wall_clock(), "cd" * 16)
+    assert sim.handle_directive(once) == "started"
+    feed(sim, "none", 0.5)
+    assert sim.task.phase == "reach"  # a new right directive would retarget here
+    # The same id again (redelivered, replayed): ignored, even naming the other side.
+    again = directive_json("right", sim.wall_clock(), "cd" * 16)
+    assert sim.handle_directive(again) == "refused:directive_repeated"
+    assert sim.handle_directive(once) == "refused:directive_repeated"
+    feed(sim, "none", 40.0, stop=lambda s: s.fetches[-1].t_done is not None)
+    assert [(f.side, f.outcome, f.retargeted_from) for f in sim.fetches] == [("left", "delivered", [])]
+    feed(sim, "none", 2.0)  # past the cooldown: still nothing
+    assert len(sim.fetches) == 1 and sim.safety.refused["directive_repeated"] == 2
+
+
+def test_continuous_decisions_never_move_the_arm():
+    """Confident left/right decisions (reason ok) for 10 s, no directive: the arm stays home."""
+    sim = live_sim()
+    period = round(0.1 / sim.dt)
+    for k in range(round(10.0 / sim.dt)):
+        if k % period == 0:
+            label = ("left", "right")[(k // (20 * period)) % 2]  # a change of mind every 2 s
+            sim.handle_decision(make_decision(label, sim.wall_clock(), k, daemon="d1").encode())
+        sim.tick()
+    assert sim.halt is None and sim.task.phase == "idle" and not sim.fetches
+    assert sim.decisions == {"accepted": 100} and not sim.directives
+    assert np.max(np.abs(sim.q() - sim.q_home)) < 1e-3
+
+
+def test_no_side_flip_while_reaching_without_a_new_directive():
+    """Decisions for the other side while reaching do not retarget; a new directive does."""
+    sim = live_sim()
+    sim.handle_decision(decision_json("none", sim.wall_clock()))
+    assert sim.handle_directive(directive_json("left", sim.wall_clock(), "0a" * 16)) == "started"
+    period = round(0.1 / sim.dt)
+    for k in range(round(1.5 / sim.dt)):
+        if k % period == 0:
+            sim.handle_decision(make_decision("right", sim.wall_clock(), k, daemon="d1").encode())
+        sim.tick()
+    assert sim.task.phase == "reach" and sim.task.side == "left"
+    assert sim.handle_directive(directive_json("right", sim.wall_clock(), "0b" * 16)) == "retargeted"
+    feed(sim, "none", 0.1)
+    assert sim.task.side == "right" and sim.fetches[-1].retargeted_from == ["left"]
 
 
 def test_halt_reasons_in_priority_order():
@@ -120,8 +197,8 @@ def test_estop_stops_and_holds_until_released():
     feed(sim, "none", 2.0)
     _assert_stops_within(sim, "estop")
     q = sim.q()
-    feed(sim, "right", 1.0)  # confident decisions do not move an e-stopped arm
-    assert np.max(np.abs(sim.q() - q)) < 1e-3 and sim.decisions["ignored_halted"] > 0
+    feed(sim, "right", 1.0)  # a directive does not move an e-stopped arm
+    assert np.max(np.abs(sim.q() - q)) < 1e-3 and sim.directives["ignored_halted"] == 1
     sim.handle_estop(b'{"version": 1, "type": "estop", "engage": false}')
     feed(sim, "none", 40.0, stop=lambda s: s.fetches[-1].t_done is not None)
     assert sim.fetches[-1].outcome == "delivered"

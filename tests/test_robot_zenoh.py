@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import uuid
 
 import numpy as np
 import pytest
@@ -18,9 +19,10 @@ from adapters.robot.adapter import RobotAdapter
 from daemon.bus import open_session
 from daemon.config import BusConfig, IntentdConfig, RobotConfig
 from daemon.wire import RobotState, WireError, decode_json
-from tests.robot_fixtures import decision_json, free_port, stop_time
+from tests.robot_fixtures import decision_json, directive_json, free_port, stop_time
 
 DECISION_KEY = "intentd/subject01/decision"
+DIRECTIVE_KEY = "intentd/subject01/directive"
 TOKEN_KEY = "intentd/daemon/d1"
 
 
@@ -44,19 +46,25 @@ def bus():
 
 
 class FakeDaemonSide:
-    """Publishes decisions and holds the liveliness token (what the real daemon does on the bus)."""
+    """Publishes decisions and directives and holds the liveliness token (what the real daemon
+    does on the bus): a left/right ``label`` commits once, one directive after its first decision."""
 
     def __init__(self, session) -> None:
         self.session = session
         self.pub = session.declare_publisher(DECISION_KEY)
+        self.directive_pub = session.declare_publisher(DIRECTIVE_KEY)
         self.token = session.liveliness().declare_token(TOKEN_KEY)
         self.seq = 0
 
     async def publish(self, label: str, seconds: float, until=None, hz: float = 10.0) -> None:
         t_end = time.monotonic() + seconds
+        first = True
         while time.monotonic() < t_end:
             self.seq += 16
             self.pub.put(decision_json(label, time.time(), self.seq, daemon="d1"))
+            if first and label != "none":
+                self.directive_pub.put(directive_json(label, time.time(), uuid.uuid4().hex, daemon="d1"))
+            first = False
             await asyncio.sleep(1.0 / hz)
             if until is not None and until():
                 return
@@ -69,6 +77,7 @@ class FakeDaemonSide:
     def close(self) -> None:
         self.vanish()
         self.pub.undeclare()
+        self.directive_pub.undeclare()
 
 
 def _run(bus, script, **robot_overrides):

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from daemon.wire import (
     Decision,
+    Directive,
     EStop,
     Marker,
     StreamInfo,
@@ -15,7 +16,7 @@ from daemon.wire import (
     decode_json,
     encode_chunk,
 )
-from daemon.wire.keys import stream_of
+from daemon.wire.keys import directive_key, stream_of
 
 
 @given(st.binary(max_size=512))
@@ -31,7 +32,7 @@ def test_chunk_decoder_never_crashes(data):
 @given(st.binary(max_size=256) | st.text(max_size=256).map(str.encode))
 @settings(max_examples=300, deadline=None)
 def test_json_decoders_never_crash(data):
-    for model in (StreamInfo, Marker, Decision, EStop):
+    for model in (StreamInfo, Marker, Decision, Directive, EStop):
         try:
             decode_json(data, model)
         except WireError as exc:
@@ -67,3 +68,36 @@ def test_stream_of_key():
     assert stream_of("intentd/robot/state", "intentd") is None
     assert stream_of("other/s1/eeg", "intentd") is None
     assert stream_of("a/b/s1/eeg", "a/b") == "s1"
+
+
+DIRECTIVE = {"version": 1, "type": "directive", "id": "5c" * 16, "stream": "s", "side": "right",
+             "probability": 0.83, "evidence": 2.5, "rise_s": 0.4, "mode": "cued", "seq": 99,
+             "t_source": 10.0, "t_published": 10.01, "cue": "go", "t_cue": 9.2, "model_id": "m", "daemon": "d"}
+
+
+def test_directive_round_trip():
+    d = decode_json(json.dumps(DIRECTIVE).encode(), Directive)
+    assert (d.side, d.cue, d.t_cue, d.mode) == ("right", "go", 9.2, "cued")
+    assert decode_json(d.encode(), Directive) == d
+    none = decode_json(json.dumps({**DIRECTIVE, "side": "none"}).encode(), Directive)
+    assert none.side == "none"  # cued mode's explicit no-decision
+    # A newer producer's extra field is ignored; the self-paced form has no cue.
+    sp = {**DIRECTIVE, "mode": "self_paced", "cue": None, "t_cue": None, "extra": 1}
+    assert decode_json(json.dumps(sp).encode(), Directive).cue is None
+    assert directive_key("intentd", "s1") == "intentd/s1/directive"
+    assert stream_of(directive_key("intentd", "s1"), "intentd") == "s1"
+
+
+@pytest.mark.parametrize("bad", [
+    {"id": "5C" * 16}, {"id": "5c" * 15}, {"id": None}, {"side": "up"}, {"probability": 1.5},
+    {"evidence": float("nan")}, {"rise_s": -1.0}, {"seq": -1}, {"t_source": None},
+    {"cue": None},  # cued without its cue
+    {"t_cue": None},  # cue without its time
+    {"mode": "self_paced"},  # self-paced with a cue
+    {"mode": "self_paced", "cue": None, "t_cue": None, "side": "none"},  # self-paced none
+    {"mode": "sometimes"}, {"version": 2}, {"type": "decision"},
+])
+def test_directive_rejections(bad):
+    with pytest.raises(WireError) as ei:
+        decode_json(json.dumps({**DIRECTIVE, **bad}).encode(), Directive)
+    assert ei.value.kind in {"value", "version", "type"}

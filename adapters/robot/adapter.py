@@ -1,4 +1,4 @@
-"""Asyncio + Zenoh glue: decisions, liveliness and e-stop in; robot state out; sim in real time.
+"""Asyncio + Zenoh glue: decisions, directives, liveliness and e-stop in; robot state out; sim in real time.
 
 Zenoh callbacks only hand bytes to the loop (daemon.bus); everything else happens on the loop
 thread, between control batches, so the simulation needs no locks. The loop runs as many
@@ -75,10 +75,13 @@ class RobotAdapter:
 
     def _on_decision(self, item: Received) -> None:
         if item.kind == "put":
-            result = self.sim.handle_decision(item.payload)
-            # Decisions arrive per EEG chunk: log only what changes the task at info level.
-            level = logging.INFO if result in ("started", "retargeted") else logging.DEBUG
-            log.log(level, "decision on %s at t=%.3f: %s", item.key, self.sim.t, result)
+            result = self.sim.handle_decision(item.payload)  # keep-alive only
+            log.debug("decision on %s at t=%.3f: %s", item.key, self.sim.t, result)
+
+    def _on_directive(self, item: Received) -> None:
+        if item.kind == "put":
+            result = self.sim.handle_directive(item.payload)
+            log.info("directive on %s at t=%.3f: %s", item.key, self.sim.t, result)
 
     def _on_liveliness(self, item: Received) -> None:
         self.sim.handle_liveliness(item.key, item.kind == "put")
@@ -96,6 +99,9 @@ class RobotAdapter:
         if self.session is not None:
             p = self.prefix
             declared.append(declare_loop_subscriber(self.session, f"{p}/*/decision", loop, self._guard(self._on_decision)))
+            declared.append(
+                declare_loop_subscriber(self.session, f"{p}/*/directive", loop, self._guard(self._on_directive))
+            )
             declared.append(declare_loop_subscriber(self.session, robot_estop_key(p), loop, self._guard(self._on_estop)))
             declared.append(
                 declare_loop_liveliness_subscriber(self.session, f"{p}/daemon/*", loop, self._guard(self._on_liveliness))

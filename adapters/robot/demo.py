@@ -2,15 +2,17 @@
 
 It publishes what a daemon would, as wire bytes through the same validation path: one decision
 every ``1 / decision_hz`` s, label ``left``/``right`` with reason ``ok`` for ``cue_s`` at the start
-of each trial, ``none``/``below_threshold`` otherwise; and a live daemon liveliness token. No Zenoh.
+of each trial, ``none``/``below_threshold`` otherwise; one directive (the commit) at the start of
+each trial; and a live daemon liveliness token. No Zenoh.
 """
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable, Sequence
 
 from adapters.robot.sim import RobotSim
-from daemon.wire import Decision
+from daemon.wire import Decision, Directive
 
 DEMO_DAEMON = "demo-daemon"
 
@@ -36,6 +38,16 @@ def make_decision(label: str, wall: float, seq: int, daemon: str = DEMO_DAEMON) 
         model_id="demo",
         daemon=daemon,
     )
+
+
+def make_directive(side: str, wall: float, seq: int = 0, daemon: str = DEMO_DAEMON, **fields) -> Directive:
+    """A self-paced directive as the daemon publishes it (docs/wire.md), with a fresh id."""
+    msg = dict(
+        id=uuid.uuid4().hex, stream="demo", side=side, probability=0.9, evidence=3.0, rise_s=0.5,
+        seq=seq, t_source=wall - 0.002, t_published=wall, model_id="demo", daemon=daemon,
+    )
+    msg.update(fields)
+    return Directive(**msg)
 
 
 def run_fetches(
@@ -70,6 +82,7 @@ def run_fetches(
         while sim.t - t0 < sim.cfg.cooldown_s + 0.2:
             step("none")
         t_cue = sim.t
+        sim.handle_directive(make_directive(side, sim.wall_clock(), seq).encode())
         while sim.t - t_cue < trial_timeout_s:
             step(side if sim.t - t_cue < cue_s else "none")
             done = len(sim.fetches) > n_before and sim.fetches[-1].t_done is not None

@@ -1,11 +1,14 @@
-"""Safety gate: which decisions to accept, and whether the arm must stop right now.
+"""Safety gate: which decisions and directives to accept, and whether the arm must stop right now.
 
 The arm stops smoothly (ruckig to zero velocity) while any of these holds, highest first:
 an engaged e-stop, a fault in the control loop, the deciding daemon's liveliness token is absent,
 or no valid decision arrived for ``stale_after_s`` (the daemon publishes one per processed chunk,
 so silence means the EEG path is down). Decisions are refused, counted by reason and logged when
 malformed (any :class:`WireError` kind), too old or from the future (``t_published`` vs the wall
-clock), or not confident (label none, reason other than ``ok``, probability below the minimum).
+clock). Decisions only keep the arm alive; motion comes from directives (one per committed
+intention), refused the same way (``directive_<kind>``), and also when their ``id`` was seen
+before (a repeat must not start a second fetch) or their daemon's token is absent; a directive
+is acted on when its side is left/right and its probability at least ``min_probability``.
 Times: ``now`` is simulated time (the adapter's sim runs in step with the wall clock);
 ``wall`` is Unix time, the clock of ``t_published``.
 """
@@ -13,12 +16,14 @@ Times: ``now`` is simulated time (the adapter's sim runs in step with the wall c
 from __future__ import annotations
 
 import logging
-from collections import Counter
+from collections import Counter, deque
 
 from daemon.config.robot import RobotConfig
-from daemon.wire import Decision, EStop, WireError, decode_json
+from daemon.wire import Decision, Directive, EStop, WireError, decode_json
 
 log = logging.getLogger("intentd.robot.safety")
+
+SEEN_IDS = 4096  # directive ids remembered for de-duplication (hours of directives)
 
 
 class SafetyMonitor:
@@ -27,6 +32,9 @@ class SafetyMonitor:
         self.token_prefix = f"{prefix}/daemon/"
         self.refused: Counter[str] = Counter()
         self.accepted = 0
+        self.directives_accepted = 0
+        self._seen: set[str] = set()
+        self._seen_order: deque[str] = deque()
         self.last_decision_t: float | None = None  # sim time of the last valid decision
         self.daemon: str | None = None  # id of the daemon whose decisions we follow
         self.alive: set[str] = set()
@@ -37,8 +45,8 @@ class SafetyMonitor:
     def on_decision(self, payload: bytes | Decision, now: float, wall: float) -> Decision | None:
         """Validate a decision; return it if it is fresh (refusals are counted and logged).
 
-        Any well-formed, fresh decision (also label ``none``) keeps the robot alive; whether it
-        is confident enough to act on is :meth:`actionable`.
+        Any well-formed, fresh decision (also label ``none``) keeps the robot alive; it never
+        moves the arm (that is what directives do, :meth:`on_directive`).
         """
         if isinstance(payload, Decision):
             d = payload
@@ -61,15 +69,49 @@ class SafetyMonitor:
             self.daemon = d.daemon
         return d
 
-    def actionable(self, d: Decision) -> str | None:
-        """The side to fetch if ``d`` is a confident left/right decision, else None."""
-        if d.label not in ("left", "right") or d.reason != "ok":
+    def on_directive(self, payload: bytes | Directive, wall: float) -> Directive | None:
+        """Validate a directive; return it if it is fresh, new and from a live daemon."""
+        if isinstance(payload, Directive):
+            d = payload
+        else:
+            try:
+                d = decode_json(payload, Directive)
+            except WireError as exc:
+                self._refuse(f"directive_{exc.kind}", str(exc))
+                return None
+        if d.id in self._seen:
+            # Not a fault (Zenoh may redeliver, a recorder may replay): counted, logged quietly.
+            self.refused["directive_repeated"] += 1
+            log.debug("directive %s seen before: ignored", d.id)
             return None
-        p = d.p_left if d.label == "left" else d.p_right
-        if p is not None and p < self.cfg.min_probability:
+        age = wall - d.t_published
+        if age > self.cfg.max_decision_age_s:
+            self._refuse("directive_too_old", f"directive {d.id} is {age:.3f} s old")
+            return None
+        if age < -self.cfg.max_clock_skew_s:
+            self._refuse("directive_future", f"directive {d.id} is {-age:.3f} s in the future")
+            return None
+        if self.cfg.require_liveliness and d.daemon and d.daemon not in self.alive:
+            self._refuse("directive_not_alive", f"directive {d.id} from daemon {d.daemon} without a token")
+            return None
+        self._remember(d.id)
+        self.directives_accepted += 1
+        return d
+
+    def _remember(self, directive_id: str) -> None:
+        self._seen.add(directive_id)
+        self._seen_order.append(directive_id)
+        if len(self._seen_order) > SEEN_IDS:
+            self._seen.discard(self._seen_order.popleft())
+
+    def actionable(self, d: Directive) -> str | None:
+        """The side to fetch if ``d`` names left/right with enough probability, else None."""
+        if d.side not in ("left", "right"):
+            return None
+        if d.probability < self.cfg.min_probability:
             self.refused["low_probability"] += 1
             return None
-        return d.label
+        return d.side
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """A liveliness token ``<prefix>/daemon/<id>`` appeared (alive) or vanished."""
@@ -120,4 +162,5 @@ class SafetyMonitor:
 
     def _refuse(self, kind: str, message: str) -> None:
         self.refused[kind] += 1
-        log.warning("refused decision (%s): %s", kind, message)
+        log.warning("refused %s (%s): %s", "directive" if kind.startswith("directive") else "decision",
+                    kind, message)

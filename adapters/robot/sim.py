@@ -22,7 +22,7 @@ from adapters.robot.scene import SIDES, load_model
 from adapters.robot.task import FetchTask, Observation
 from adapters.robot.trajectory import JointTrajectory
 from daemon.config.robot import RobotConfig
-from daemon.wire import Decision, EStop, RobotState
+from daemon.wire import Decision, Directive, EStop, RobotState
 
 log = logging.getLogger("intentd.robot.sim")
 
@@ -96,6 +96,7 @@ class RobotSim:
         self.safety = SafetyMonitor(cfg, prefix)
         self.fetches: list[Fetch] = []
         self.decisions: Counter[str] = Counter()
+        self.directives: Counter[str] = Counter()
         self.telemetry = Telemetry() if telemetry else None
         self.task_clock = 0.0
         self.halt: str | None = None
@@ -158,13 +159,23 @@ class RobotSim:
 
     # --- inputs (called by the adapter, the demo or tests) ------------------------------
     def handle_decision(self, payload: bytes | Decision, wall: float | None = None) -> str:
-        """Feed one decision; returns what became of it (refused:<kind>, none, started, ...)."""
+        """Feed one decision (keep-alive only: decisions never move the arm); returns
+        ``accepted`` or ``refused:<kind>``."""
         wall = self.wall_clock() if wall is None else wall
         before = Counter(self.safety.refused)
         d = self.safety.on_decision(payload, self.t, wall)
+        result = "accepted" if d is not None else f"refused:{self._new_refusal(before)}"
+        self.decisions[result] += 1
+        return result
+
+    def handle_directive(self, payload: bytes | Directive, wall: float | None = None) -> str:
+        """Feed one directive; returns what became of it (refused:<kind>, not_actionable,
+        ignored_halted, or the task's answer: started, retargeted, ignored_busy, ...)."""
+        wall = self.wall_clock() if wall is None else wall
+        before = Counter(self.safety.refused)
+        d = self.safety.on_directive(payload, wall)
         if d is None:
-            kind = next(iter((self.safety.refused - before).keys()), "refused")
-            result = f"refused:{kind}"
+            result = f"refused:{self._new_refusal(before)}"
         else:
             side = self.safety.actionable(d)
             if side is None:
@@ -173,8 +184,11 @@ class RobotSim:
                 result = "ignored_halted"
             else:
                 result = self.task.request(side, d.t_published, wall)
-        self.decisions[result] += 1
+        self.directives[result] += 1
         return result
+
+    def _new_refusal(self, before: Counter[str]) -> str:
+        return next(iter((self.safety.refused - before).keys()), "refused")
 
     def handle_liveliness(self, key: str, alive: bool) -> None:
         self.safety.on_liveliness(key, alive)
@@ -322,6 +336,7 @@ class RobotSim:
         return {
             "fetches": [f.as_dict() for f in self.fetches],
             "decisions": dict(self.decisions),
+            "directives": dict(self.directives),
             "refused": dict(self.safety.refused),
             "limit_clamps": self.traj.limit_clamps,
             "fault": self.safety.fault,

@@ -4,6 +4,7 @@ from daemon.wire.eeg import ENCODING_SCHEMA, EegChunk, decode_chunk, encode_chun
 from daemon.wire.errors import WireError
 from daemon.wire.messages import (
     Decision,
+    Directive,
     EStop,
     Marker,
     RobotState,
@@ -15,6 +16,7 @@ from daemon.wire.messages import (
 __all__ = [
     "ENCODING_SCHEMA",
     "Decision",
+    "Directive",
     "EStop",
     "EegChunk",
     "Marker",

@@ -32,6 +32,10 @@ def decision_key(prefix: str, stream: str) -> str:
     return f"{prefix}/{stream}/decision"
 
 
+def directive_key(prefix: str, stream: str) -> str:
+    return f"{prefix}/{stream}/directive"
+
+
 def status_key(prefix: str, stream: str) -> str:
     return f"{prefix}/{stream}/status"
 

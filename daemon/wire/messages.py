@@ -1,4 +1,4 @@
-"""JSON messages of wire v1: stream description, marker, decision, status, robot state, e-stop.
+"""JSON messages of wire v1: stream description, marker, decision, directive, status, robot state, e-stop.
 
 Each message is a pydantic model; ``decode_*`` turns bytes into a validated model or raises
 :class:`WireError`; ``encode`` is ``model.model_dump_json()``. Unknown fields are ignored so
@@ -11,7 +11,7 @@ import json
 import math
 from typing import Annotated, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from daemon.wire.eeg import DTYPE_NAMES, MAX_CHANNELS
 from daemon.wire.errors import WireError
@@ -102,6 +102,44 @@ class Decision(_Message):
         return v
 
 
+DirectiveSide = Literal["left", "right", "none"]
+DirectiveMode = Literal["self_paced", "cued"]
+DIRECTIVE_ID = r"^[0-9a-f]{32}$"  # uuid4().hex: unique across daemons, so a failover cannot collide
+
+
+class Directive(_Message):
+    """One committed intention: published once, acted on once (by ``id``).
+
+    ``side`` ``none`` is cued mode's explicit "no decision" for a cue, never sent self-paced.
+    """
+
+    type: Literal["directive"] = "directive"
+    id: str = Field(pattern=DIRECTIVE_ID)
+    stream: str = Field(min_length=1, max_length=128)
+    side: DirectiveSide
+    probability: Prob
+    evidence: Finite
+    rise_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    mode: DirectiveMode = "self_paced"
+    seq: int = Field(ge=0)
+    t_source: Finite
+    t_published: Finite
+    cue: str | None = Field(default=None, min_length=1, max_length=64)
+    t_cue: Finite | None = None
+    model_id: str = ""
+    daemon: str = ""
+
+    @model_validator(mode="after")
+    def _cue_consistent(self) -> Directive:
+        if (self.cue is None) != (self.t_cue is None):
+            raise ValueError("cue and t_cue are both null or both set")
+        if self.mode == "cued" and self.cue is None:
+            raise ValueError("a cued directive names its cue")
+        if self.mode == "self_paced" and (self.cue is not None or self.side == "none"):
+            raise ValueError("a self-paced directive has a side and no cue")
+        return self
+
+
 class Status(_Message):
     type: Literal["status"] = "status"
     stream: str
@@ -112,6 +150,7 @@ class Status(_Message):
     gaps: int = 0
     predictions: int = 0
     decisions: int = 0
+    directives: int = 0
     abstained: dict[str, int] = Field(default_factory=dict)
     latency_ms: dict[str, float | None] = Field(default_factory=dict)
     model_id: str = ""
