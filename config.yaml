@@ -115,17 +115,17 @@ service:  # daemon behaviour
 robot:  # robot adapter
   # stop smoothly when no decision for this long (float; > 0, <= 60)
   stale_after_s: 0.5
-  # refuse a decision whose t_published is older than this (wall clock) (float; > 0, <= 60)
+  # refuse a decision or directive whose t_published is older than this (wall clock) (float; > 0, <= 60)
   max_decision_age_s: 1.0
-  # refuse a decision whose t_published lies further than this in the future (float; >= 0, <= 60)
+  # refuse a decision or directive whose t_published lies further than this in the future (float; >= 0, <= 60)
   max_clock_skew_s: 0.5
   # stop while the liveliness token of the deciding daemon is absent (bool)
   require_liveliness: true
-  # act only when the decided label's probability is at least this (float; >= 0.0, <= 1.0)
+  # act on a directive only when its probability is at least this (float; >= 0.0, <= 1.0)
   min_probability: 0.5
-  # decisions during a task: ignore them, or switch side while still reaching (before the grasp) (one of ignore / retarget_before_grasp)
+  # directives during a task: ignore them, or switch side while still reaching (before the grasp) (one of ignore / retarget_before_grasp)
   retarget_policy: "retarget_before_grasp"
-  # after a task ends, ignore decisions published before end + this (float; >= 0, <= 600)
+  # after a task ends, ignore directives published before end + this (float; >= 0, <= 600)
   cooldown_s: 1.0
   # anti-wind-up: slow the reference when it leads the arm by more than this (float; > 0, <= 1)
   tracking_error_soft_rad: 0.02

@@ -29,23 +29,23 @@ class RobotConfig(Section):
     # --- safety -------------------------------------------------------------------------
     stale_after_s: float = Field(0.5, gt=0, le=60, description="stop smoothly when no decision for this long")
     max_decision_age_s: float = Field(
-        1.0, gt=0, le=60, description="refuse a decision whose t_published is older than this (wall clock)"
+        1.0, gt=0, le=60, description="refuse a decision or directive whose t_published is older than this (wall clock)"
     )
     max_clock_skew_s: float = Field(
-        0.5, ge=0, le=60, description="refuse a decision whose t_published lies further than this in the future"
+        0.5, ge=0, le=60, description="refuse a decision or directive whose t_published lies further than this in the future"
     )
     require_liveliness: bool = Field(
         True, description="stop while the liveliness token of the deciding daemon is absent"
     )
     min_probability: float = Field(
-        0.5, ge=0.0, le=1.0, description="act only when the decided label's probability is at least this"
+        0.5, ge=0.0, le=1.0, description="act on a directive only when its probability is at least this"
     )
     retarget_policy: Literal["ignore", "retarget_before_grasp"] = Field(
         "retarget_before_grasp",
-        description="decisions during a task: ignore them, or switch side while still reaching (before the grasp)",
+        description="directives during a task: ignore them, or switch side while still reaching (before the grasp)",
     )
     cooldown_s: float = Field(
-        1.0, ge=0, le=600, description="after a task ends, ignore decisions published before end + this"
+        1.0, ge=0, le=600, description="after a task ends, ignore directives published before end + this"
     )
     tracking_error_soft_rad: float = Field(
         0.02, gt=0, le=1, description="anti-wind-up: slow the reference when it leads the arm by more than this"
