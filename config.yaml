@@ -130,6 +130,8 @@ service:  # daemon behaviour
   daemon_id: null
   # log level (one of debug / info / warning / error)
   log_level: "info"
+  # decision.mode cued: marker labels that are cues (only [go] when the source also publishes go cues after its left/right instructions) (list[one of go / left / right])
+  cue_markers: ["go", "left", "right"]
 robot:  # robot adapter
   # stop smoothly when no decision for this long (float; > 0, <= 60)
   stale_after_s: 0.5

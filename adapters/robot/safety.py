@@ -108,7 +108,7 @@ class SafetyMonitor:
         """The side to fetch if ``d`` names left/right with enough probability, else None."""
         if d.side not in ("left", "right"):
             return None
-        if d.probability < self.cfg.min_probability:
+        if d.probability is None or d.probability < self.cfg.min_probability:
             self.refused["low_probability"] += 1
             return None
         return d.side

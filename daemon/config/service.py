@@ -37,3 +37,8 @@ class ServiceConfig(Section):
     )
     daemon_id: str | None = Field(None, description="id of this daemon (liveliness token); default host-pid")
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
+    cue_markers: list[Literal["go", "left", "right"]] = Field(
+        ["go", "left", "right"], min_length=1,
+        description="decision.mode cued: marker labels that are cues (only [go] when the source also "
+        "publishes go cues after its left/right instructions)",
+    )

@@ -1,4 +1,4 @@
-"""The asyncio service: EEG streams in over Zenoh, decisions and status out.
+"""The asyncio service: EEG streams (and cue markers) in over Zenoh; decisions, directives and status out.
 
 Zenoh callbacks (foreign threads) only copy bytes and hand them to the loop; on the loop a
 chunk is decoded and queued per stream (bounded, overflow counted); one processing task
@@ -39,14 +39,16 @@ from daemon.bus import (
     query_to_loop,
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
+from daemon.decision import cue_kind
 from daemon.engine import StreamEngine
 from daemon.service.models import ModelRegistry
 from daemon.service.stream_session import StreamSession
 from daemon.service.systemd import Notifier
-from daemon.wire import EegChunk, StreamInfo, WireError, decode_chunk, decode_json
+from daemon.wire import EegChunk, Marker, StreamInfo, WireError, decode_chunk, decode_json
 from daemon.wire.keys import (
     daemon_token_key,
     decision_key,
+    directive_key,
     info_key,
     status_key,
     stream_of,
@@ -65,6 +67,7 @@ class StreamSlot:
     session: StreamSession
     decision_pub: zenoh.Publisher
     status_pub: zenoh.Publisher
+    directive_pub: zenoh.Publisher
     pending: deque[tuple[EegChunk, float]] = field(default_factory=deque)
     pending_bytes: int = 0
     high_water: int = 0  # longest the queue has been
@@ -97,6 +100,7 @@ class IntentService:
         self.publish_errors = 0  # puts that raised (e.g. the session is closing)
         self.backlog = Backlog(BACKLOG_PER_QUEUE * cfg.service.queue_chunks)
         self.info_backlog = Backlog(256)
+        self.marker_backlog = Backlog(256)
         self.notifier = Notifier()
         self._wake = asyncio.Event()
         self._stop: asyncio.Event | None = None
@@ -123,6 +127,7 @@ class IntentService:
         subs = [
             declare_loop_subscriber(z, f"{prefix}/*/eeg", self._loop, self._on_eeg, self.backlog),
             declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
+            declare_loop_subscriber(z, f"{prefix}/*/markers", self._loop, self._on_marker, self.marker_backlog),
         ]
         token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Ask every source that is already running for its description (late join).
@@ -189,6 +194,7 @@ class IntentService:
             sess,
             self.zsession.declare_publisher(decision_key(prefix, stream), encoding=JSON),
             self.zsession.declare_publisher(status_key(prefix, stream), encoding=JSON),
+            self.zsession.declare_publisher(directive_key(prefix, stream), encoding=JSON),
         )
         self.streams[stream] = slot
         log.info("stream %s appeared (%s)", stream, model.model_id[:19] if model else reason)
@@ -219,6 +225,28 @@ class IntentService:
             if model is not None:
                 sess.set_model(model)
         sess.on_info(info)
+
+    def _on_marker(self, item: Received) -> None:
+        """Cued mode: a go/left/right marker of a served stream becomes ``engine.cue(label, t)``."""
+        if self.cfg.engine.decision.mode != "cued" or item.kind != "put":
+            return
+        stream = stream_of(item.key, self.cfg.bus.prefix)
+        if stream is None:
+            self.unroutable += 1
+            return
+        slot = self._slot(stream)
+        if slot is None:
+            return
+        sess = slot.session
+        try:
+            marker = decode_json(item.payload, Marker)
+        except WireError as exc:
+            sess.reject(f"marker_{exc.kind}")
+            sess.last_rejection = f"marker refused: {exc}"
+            return
+        kind = cue_kind(marker.label)
+        if kind is not None and kind.value in self.cfg.service.cue_markers:
+            sess.on_marker(marker)
 
     def _on_eeg(self, item: Received) -> None:
         stream = stream_of(item.key, self.cfg.bus.prefix)
@@ -284,17 +312,24 @@ class IntentService:
             if sess.engine is not None:
                 sess.engine.reset()
             return
-        if out is None or out.decision is None:
+        if out is None:
             return
         now = time.time()
-        decision = out.decision
-        if now - received > self.cfg.service.max_data_age_s:
-            # Working off a backlog after a stall: the person's intention of seconds ago must not
-            # move the robot now (its own age check sees only t_published).
-            decision = sess.withhold_late(decision)
-        decision = decision.model_copy(update={"t_published": now})
-        if self._put(slot.decision_pub, decision.encode()):
-            sess.latency.add(decision.t_published - received)
+        # Working off a backlog after a stall: the person's intention of seconds ago must not
+        # move the robot now (its own age check sees only t_published).
+        late = now - received > self.cfg.service.max_data_age_s
+        if out.decision is not None:
+            decision = sess.withhold_late(out.decision) if late else out.decision
+            decision = decision.model_copy(update={"t_published": now})
+            if self._put(slot.decision_pub, decision.encode()):
+                sess.latency.add(decision.t_published - received)
+        # Directives after the decision of the same chunk (the robot's keep-alive comes first).
+        for directive in out.directives:
+            if late:
+                sess.directives_late += 1
+                log.warning("%s: directive %s withheld: its data is %.2f s old", name, directive.side, now - received)
+                continue
+            self._put(slot.directive_pub, directive.model_copy(update={"t_published": time.time()}).encode())
 
     def _put(self, publisher: zenoh.Publisher, payload: bytes) -> bool:
         try:
@@ -348,6 +383,7 @@ class IntentService:
             return
         slot.decision_pub.undeclare()
         slot.status_pub.undeclare()
+        slot.directive_pub.undeclare()
         log.info("stream %s closed", name)
 
     # -- reload ------------------------------------------------------------------------------

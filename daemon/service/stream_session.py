@@ -9,6 +9,7 @@ refills before predictions resume.
 from __future__ import annotations
 
 import math
+import uuid
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,11 +18,12 @@ import numpy as np
 
 from daemon.config.engine import DecisionConfig
 from daemon.decision import DecisionOutput
-from daemon.engine import StreamEngine
+from daemon.decision import Directive as Commit
+from daemon.engine import ChunkResult, StreamEngine
 from daemon.model import Model
 from daemon.service.channels import ChannelMismatch, channel_map
 from daemon.service.latency import LatencyWindow
-from daemon.wire import Decision, EegChunk, Status, StreamInfo
+from daemon.wire import Decision, Directive, EegChunk, Marker, Status, StreamInfo
 from daemon.wire.eeg import DTYPE_NAMES
 
 # A chunk whose t0 differs from the previous chunk's end by more than this (seconds, source
@@ -29,13 +31,19 @@ from daemon.wire.eeg import DTYPE_NAMES
 CLOCK_JUMP_S = 0.5
 
 
+# Cues kept while the stream has no engine yet (description or model still missing).
+MAX_EARLY_CUES = 64
+
+
 @dataclass(frozen=True)
 class ChunkOutcome:
-    """What one chunk produced: the decision to publish (or None) and all per-sample outputs."""
+    """What one chunk produced: the decision to publish (or None), the directives to publish
+    (every one, whatever ``publish_every``) and all per-sample outputs."""
 
     decision: Decision | None
     proba: np.ndarray  # (m, 2) per model-rate sample, NaN where abstaining
     outputs: list[DecisionOutput]
+    directives: tuple[Directive, ...] = ()
 
 
 class StreamSession:
@@ -71,6 +79,10 @@ class StreamSession:
         self.late = 0  # decisions withheld because their data was older than service.max_data_age_s
         self.gaps = 0
         self.decisions = 0
+        self.directives = 0  # directive messages built (published unless late)
+        self.directives_late = 0  # withheld: their data was older than service.max_data_age_s
+        self.cues = 0  # cue markers handed to the engine (decision.mode cued)
+        self._early_cues: deque[tuple[str, float]] = deque(maxlen=MAX_EARLY_CUES)
         self.chunks = 0
         self.latency = LatencyWindow()
         self.last_chunk_time: float | None = None
@@ -131,6 +143,23 @@ class StreamSession:
             return
         self.engine = self.engine_factory(self.model, self.info.sfreq, self.decision_cfg, fast=self.fast)
         self.error = None
+        while self._early_cues:
+            self.engine.cue(*self._early_cues.popleft())
+
+    # -- cues ------------------------------------------------------------------------------
+    def on_marker(self, marker: Marker) -> bool:
+        """A cue marker (already judged a cue by the caller) at source time ``marker.t``.
+
+        ``t`` must be on the chunks' clock (docs/wire.md). Returns whether the engine took it
+        (False in self-paced mode); a cue that arrives before the engine exists waits for it.
+        """
+        if self.engine is None:
+            self._early_cues.append((marker.label, marker.t))
+            self.cues += 1
+            return True
+        taken = self.engine.cue(marker.label, marker.t)
+        self.cues += bool(taken)
+        return taken
 
     # -- samples ---------------------------------------------------------------------------
     def reject(self, reason: str, n_samples: int = 0) -> None:
@@ -208,10 +237,14 @@ class StreamSession:
         self.chunks += 1
         x = data[:, self.columns].astype(np.float64) * info.to_microvolts
         before = self.engine.counters.nonfinite_samples
-        result = self.engine.process(x)
+        skipped = len(chunk.data) - len(data)  # leading samples already seen (overlap)
+        result = self.engine.process(x, t0=chunk.t0 + skipped / info.sfreq)
         self._drop("nonfinite", self.engine.counters.nonfinite_samples - before)
+        now_ = received if now is None else now
+        directives = tuple(self._directive(c, result, seq, now_) for c in result.directives)
+        self.directives += len(directives)
         if result.n == 0:
-            return ChunkOutcome(None, result.proba, result.decisions)
+            return ChunkOutcome(None, result.proba, result.decisions, directives)
         decision = None
         if self.chunks % self.publish_every == 0:
             last = result.decisions[-1]
@@ -232,7 +265,27 @@ class StreamSession:
                 daemon=self.daemon_id,
             )
             self.decisions += 1
-        return ChunkOutcome(decision, result.proba, result.decisions)
+        return ChunkOutcome(decision, result.proba, result.decisions, directives)
+
+    def _directive(self, c: Commit, result: ChunkResult, seq: int, now: float) -> Directive:
+        """The wire message of one commit; ``seq`` is the first sample of the processed data."""
+        cued = c.cue is not None
+        return Directive(
+            id=uuid.uuid4().hex,
+            stream=self.stream,
+            side=str(c.side),
+            probability=c.probability,
+            evidence=c.evidence,
+            rise_s=max(0.0, c.rise_s),
+            mode="cued" if cued else "self_paced",
+            seq=seq + int(result.index[c.position]),
+            t_source=float(c.t if c.t is not None else result.t[c.position]),
+            t_published=now,
+            cue=c.cue,
+            t_cue=c.t_cue,
+            model_id=self.model.model_id if self.model else "",
+            daemon=self.daemon_id,
+        )
 
     def withhold_late(self, decision: Decision) -> Decision:
         """The same decision as an abstention (label none, reason late): its data is too old to act on."""
@@ -262,6 +315,9 @@ class StreamSession:
             gaps=self.gaps,
             predictions=counters.predictions if counters else 0,
             decisions=self.decisions,
+            directives=self.directives - self.directives_late,
+            directives_late=self.directives_late,
+            cues=self.cues,
             abstained=abstained,
             latency_ms=self.latency.percentiles_ms(),
             model_id=self.model.model_id if self.model else "",

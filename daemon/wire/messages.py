@@ -111,13 +111,14 @@ class Directive(_Message):
     """One committed intention: published once, acted on once (by ``id``).
 
     ``side`` ``none`` is cued mode's explicit "no decision" for a cue, never sent self-paced.
+    ``probability`` is null when no prediction lay behind it (a robot does not act on that).
     """
 
     type: Literal["directive"] = "directive"
     id: str = Field(pattern=DIRECTIVE_ID)
     stream: str = Field(min_length=1, max_length=128)
     side: DirectiveSide
-    probability: Prob
+    probability: Prob | None
     evidence: Finite
     rise_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
     mode: DirectiveMode = "self_paced"
@@ -151,6 +152,8 @@ class Status(_Message):
     predictions: int = 0
     decisions: int = 0
     directives: int = 0
+    directives_late: int = 0
+    cues: int = 0
     abstained: dict[str, int] = Field(default_factory=dict)
     latency_ms: dict[str, float | None] = Field(default_factory=dict)
     model_id: str = ""
