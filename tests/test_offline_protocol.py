@@ -71,3 +71,15 @@ def test_protocol_publishes_markers(tmp_path) -> None:
     assert all(m.duration == 0.1 for m in actions)
     assert "LEFT" in proc.stdout and "RIGHT" in proc.stdout
     assert json.loads(got[1].encode())["type"] == "marker"
+
+
+def test_schedule_with_go_cues() -> None:
+    plain = schedule(6, 2.0, 3.0, seed=2)
+    cues = schedule(6, 2.0, 3.0, seed=2, go_after_s=1.0)
+    sides = [c for c in cues if c.label in ("left", "right")]
+    go = [c for c in cues if c.label == "go"]
+    assert [c for c in cues if c.label != "go"] == plain  # the rest of the protocol is unchanged
+    assert [g.at for g in go] == [c.at + 1.0 for c in sides] and all(g.duration == 0.0 for g in go)
+    assert [c.at for c in cues] == sorted(c.at for c in cues)
+    with pytest.raises(ValueError, match="go_after_s"):
+        schedule(2, 2.0, 3.0, go_after_s=3.0)

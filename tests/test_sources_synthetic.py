@@ -72,6 +72,19 @@ def test_schedule_is_seeded_balanced_and_contiguous() -> None:
     assert events[1].onset == 320 and events[1].duration == 640
 
 
+def test_go_cues_follow_every_cue_at_movement_onset() -> None:
+    gen = SyntheticEEG(seed=2)
+    go = round(gen.config.movement_delay_s * gen.sfreq)
+    whole = gen.schedule.events(0, 8000, go)
+    chunked = [e for a in range(0, 8000, 37) for e in
+               [type(e)(e.onset + a, e.duration, e.label) for e in gen.schedule.events(a, a + 37, go)]]
+    assert chunked == whole  # any chunking finds each go cue once
+    cues = [e for e in whole if e.label in ("left", "right")]
+    gos = [e for e in whole if e.label == "go"]
+    assert [g.onset for g in gos] == [c.onset + go for c in cues if c.onset + go < 8000] and len(gos) >= 5
+    assert [e for e in whole if e.label != "go"] == gen.schedule.events(0, 8000)  # nothing else changes
+
+
 def test_physiology_lateralised_erd_blinks_line_noise_1_over_f() -> None:
     cfg = SyntheticConfig(blink_rate_hz=0.0)
     rec = SyntheticEEG(cfg, seed=2).generate(int(FS * 400))

@@ -144,15 +144,21 @@ class CueSchedule:
             if t.cue - before < stop and t.end + after > start
         ]
 
-    def events(self, start: int, stop: int) -> list[Event]:
-        """Rest and cue events whose onset is in ``[start, stop)``, onsets relative to ``start``."""
+    def events(self, start: int, stop: int, go_after: int | None = None) -> list[Event]:
+        """Rest and cue events whose onset is in ``[start, stop)``, onsets relative to ``start``.
+
+        ``go_after`` (samples) adds a ``go`` event that long after every cue: the study's
+        "move" command, the moment the robot is asked to act (cued mode).
+        """
         out = []
-        for t in self.covering(stop):
+        for t in self.covering(stop + (go_after or 0)):
             if start <= t.rest_onset < stop:
                 out.append(Event(t.rest_onset - start, t.cue - t.rest_onset, "rest"))
             if start <= t.cue < stop:
                 out.append(Event(t.cue - start, t.duration, t.label))
-        return out
+            if go_after is not None and start <= t.cue + go_after < stop:
+                out.append(Event(t.cue + go_after - start, 0, "go"))
+        return sorted(out, key=lambda e: e.onset)
 
 
 @dataclass(frozen=True)
@@ -445,6 +451,7 @@ def stream_synthetic(
     stop: threading.Event | None = None,
     max_samples: int | None = None,
     t_start: float | None = None,
+    go_cues: bool = False,
 ) -> int:
     """Publish ``gen`` in real time with its cue markers until ``stop`` (blocking).
 
@@ -464,6 +471,10 @@ def stream_synthetic(
         End after this many samples.
     t_start : float, optional
         Source timestamp (Unix s) of the first sample; now by default.
+    go_cues : bool
+        Also publish a ``"go"`` marker at every movement onset (cue + ``movement_delay_s``):
+        the "move" command of the study's cued protocol, which ``decision.mode: cued`` answers
+        (with ``service.cue_markers: [go]``).
 
     Returns
     -------
@@ -473,13 +484,16 @@ def stream_synthetic(
     Notes
     -----
     A ``"rest"`` marker opens every rest period and a ``"left"``/``"right"`` marker every cue,
-    each published right after the chunk holding its sample, with ``seq`` = that sample.
+    each published right after the chunk holding its sample, with ``seq`` = that sample and
+    ``t`` = that sample's timestamp (the chunks' clock).
     """
     from adapters.sources.pacing import paced_publish
 
+    go_after = round(gen.config.movement_delay_s * gen.sfreq) if go_cues else None
+
     def read(n: int) -> tuple[np.ndarray, list[Event]]:
         a = gen.position
-        return gen.read(n), gen.schedule.events(a, a + n)
+        return gen.read(n), gen.schedule.events(a, a + n, go_after)
 
     stats = paced_publish(
         publisher, gen.sfreq, read, chunk=chunk, speed=speed, stop=stop,

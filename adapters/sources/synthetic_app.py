@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rest between action periods, s (uniform)")
     parser.add_argument("--speed", type=positive_float, default=1.0, help="pace factor (2 = twice as fast)")
     parser.add_argument("--duration", type=positive_float, help="stop after this many seconds of EEG")
+    parser.add_argument("--go-cues", action="store_true",
+                        help="also publish a 'go' marker at each movement onset (for decision.mode cued with "
+                             "service.cue_markers [go])")
     add_common_arguments(parser, stream="synthetic", chunk=16)
 
 
@@ -46,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         stop = stop_on_signals()
         max_samples = None if args.duration is None else max(1, round(args.duration * gen.sfreq))
         with open_stream(bus_config(args), synthetic_stream_info(gen, args.stream)) as publisher:
-            n = stream_synthetic(gen, publisher, chunk=args.chunk, speed=args.speed, stop=stop, max_samples=max_samples)
+            n = stream_synthetic(gen, publisher, chunk=args.chunk, speed=args.speed, stop=stop,
+                                 max_samples=max_samples, go_cues=args.go_cues)
         print(f"published {n} synthetic samples ({n / gen.sfreq:.1f} s)")
         return 0
 

@@ -16,7 +16,7 @@ PRESETS: dict[str, tuple[float, float]] = {"study": (5.0, 5.0), "robot": (2.0, 2
 
 @dataclass(frozen=True)
 class Cue:
-    """One marker to publish ``at`` seconds after the start: ``rest``, ``left`` or ``right``."""
+    """One marker to publish ``at`` seconds after the start: ``rest``, ``left``, ``right`` or ``go``."""
 
     at: float
     label: str
@@ -24,7 +24,7 @@ class Cue:
 
 
 def schedule(n_trials: int, rest_s: float, action_s: float, seed: int | None = None,
-             jitter_s: float = 0.0) -> list[Cue]:
+             jitter_s: float = 0.0, go_after_s: float | None = None) -> list[Cue]:
     """``n_trials`` trials (rest then action), as many left as right, in random order.
 
     Parameters
@@ -37,15 +37,21 @@ def schedule(n_trials: int, rest_s: float, action_s: float, seed: int | None = N
         Seed of the order (and jitter); None draws a fresh one.
     jitter_s : float
         Uniform random extra rest in [0, jitter_s) per trial (anticipation control).
+    go_after_s : float, optional
+        Add a ``go`` cue this long after every left/right cue (0 <= go_after_s < action_s): the
+        study's "move" command, when the robot is asked to act (``decision.mode: cued`` with
+        ``service.cue_markers: [go]``).
 
     Returns
     -------
     list of Cue
-        ``rest`` and ``left``/``right`` cues in time order; the last action ends at
-        ``sum of durations``.
+        ``rest``, ``left``/``right`` (and ``go``) cues in time order; the last action ends at
+        ``sum of the rest and action durations``.
     """
     if n_trials < 1 or rest_s < 0 or action_s <= 0 or jitter_s < 0:
         raise ValueError("need n_trials >= 1, rest_s >= 0, action_s > 0, jitter_s >= 0")
+    if go_after_s is not None and not 0 <= go_after_s < action_s:
+        raise ValueError(f"go_after_s must satisfy 0 <= go_after_s < action_s, got {go_after_s}")
     rng = np.random.default_rng(seed)
     sides = ["left", "right"] * (n_trials // 2) + ([str(rng.choice(["left", "right"]))] if n_trials % 2 else [])
     order = rng.permutation(sides)
@@ -56,5 +62,7 @@ def schedule(n_trials: int, rest_s: float, action_s: float, seed: int | None = N
             cues.append(Cue(t, "rest", rest))
         t += rest
         cues.append(Cue(t, str(side), action_s))
+        if go_after_s is not None:
+            cues.append(Cue(t + go_after_s, "go", 0.0))
         t += action_s
     return cues

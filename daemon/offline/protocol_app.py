@@ -22,7 +22,7 @@ from daemon.offline.protocol import PRESETS, Cue, schedule
 from daemon.wire import Marker
 from daemon.wire.keys import markers_key
 
-TONES = {"left": 440.0, "right": 880.0, "rest": 220.0}
+TONES = {"left": 440.0, "right": 880.0, "rest": 220.0, "go": 660.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--action", type=float, help="action period in s (overrides the preset)")
     parser.add_argument("--jitter", type=float, default=0.0, help="random extra rest up to this many s")
     parser.add_argument("--seed", type=int, help="seed of the order")
+    parser.add_argument("--go-after", type=float, default=None, metavar="S",
+                        help="also publish a 'go' cue S s after each left/right cue (the move command that "
+                             "decision.mode cued answers with service.cue_markers [go])")
     parser.add_argument("--sound", choices=["auto", "on", "off"], default="auto",
                         help="audible cue (auto: when a sound device and aplay exist)")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (bus section)")
@@ -56,7 +59,7 @@ def write_tone(path: Path, freq: float, seconds: float = 0.2, rate: int = 22050)
 
 
 def show(cue: Cue, k: int, n: int) -> None:
-    text = {"left": "<<<<<<  LEFT", "right": "RIGHT  >>>>>>", "rest": "   rest   "}[cue.label]
+    text = {"left": "<<<<<<  LEFT", "right": "RIGHT  >>>>>>", "rest": "   rest   ", "go": "   GO!   "}[cue.label]
     sys.stdout.write(f"\r\033[2K[{k}/{n}] {text} ({cue.duration:g} s)")
     sys.stdout.flush()
 
@@ -65,7 +68,11 @@ def run(args: argparse.Namespace) -> int:
     rest, action = PRESETS[args.preset]
     rest = args.rest if args.rest is not None else rest
     action = args.action if args.action is not None else action
-    cues = schedule(args.trials, rest, action, args.seed, args.jitter)
+    try:
+        cues = schedule(args.trials, rest, action, args.seed, args.jitter, args.go_after)
+    except ValueError as exc:
+        print(f"intentd protocol: {exc}", file=sys.stderr)
+        return 2
     bus = load_config(args.config).bus.with_overrides(args.connect, args.mode)
     sound = args.sound == "on" or (args.sound == "auto" and sound_available())
     stop = threading.Event()
@@ -81,14 +88,14 @@ def run(args: argparse.Namespace) -> int:
                 write_tone(tones[label], f)
         pub = session.declare_publisher(markers_key(bus.prefix, args.stream))
         try:
-            n_actions = sum(c.label != "rest" for c in cues)
+            n_actions = sum(c.label in ("left", "right") for c in cues)
             k = 0
             start = time.monotonic()
             for cue in cues:
                 if stop.wait(max(0.0, start + cue.at - time.monotonic())):
                     break
                 pub.put(Marker(label=cue.label, t=time.time(), duration=cue.duration).encode())
-                k += cue.label != "rest"
+                k += cue.label in ("left", "right")
                 show(cue, k, n_actions)
                 if sound:
                     players.append(subprocess.Popen(["aplay", "-q", str(tones[cue.label])],
