@@ -6,8 +6,17 @@ calibration that trains a model when none is given (synthetic: on the session's 
 ``--calibration-trials`` trials; the live part is the rest of that session, as in the study's
 protocol), the daemon, and the MuJoCo robot adapter,
 all talking over real Zenoh sessions. Live decisions and robot state are shown on stderr; at
-the end a summary (accuracy, latency, fetches) is printed as JSON and written with a GIF/MP4
-of the robot and a plot of the probabilities against the cues.
+the end a summary (accuracy, latency, fetches, the outcome metrics of the directives) is
+printed as JSON and written with a GIF/MP4 of the robot and a plot of the probabilities
+against the cues.
+
+The robot acts only on directives. ``--mode cued`` (the default, the study's online protocol):
+the source publishes a ``go`` cue at each movement onset and the daemon answers each go cue
+with one directive from the evidence of ``decision.cue_span_s`` after it, so nothing is
+fetched during rest by construction. ``--mode self-paced``: the daemon commits whenever the
+decision policy does (docs/wire.md). The demo's robot moves at 0.6 m/s (the default 0.3 m/s
+fetch takes longer than one synthetic trial, so the arm would still be busy with one trial
+when the next one asks).
 """
 
 from __future__ import annotations
@@ -42,11 +51,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", default="robot.gif", help="robot video file name in --out ('' to skip)")
     p.add_argument("--config", default=None, help="config.yaml (the bus section is replaced by loopback)")
     p.add_argument("--quiet", action="store_true", help="no live display")
+    p.add_argument("--mode", choices=["cued", "self-paced"], default="cued",
+                   help="cued: one directive per go cue (the study's protocol); self-paced: a directive "
+                        "whenever the decision policy commits")
 
 
 # Windows are labelled by their newest sample and span 2 s: those ending in the first second
 # after a cue mostly hold rest, those ending up to a second after the action still hold it.
 LABEL_PRE_S, LABEL_POST_S = -1.0, 1.0
+# A fetch belongs to a trial when it starts between the trial's cue and LABEL_POST_S after its
+# action period (the same span that labels its windows); one that starts elsewhere is a fetch
+# during rest (false_fetches).
+# The demo's robot: fast enough that one fetch fits in one synthetic trial (see the docstring).
+DEMO_ROBOT = {"max_linear_speed_m_s": 0.6, "max_angular_speed_rad_s": 2.0,
+              "attractor_gain": (6.0, 6.0, 6.0, 7.0, 7.0, 7.0), "grasp_close_s": 0.4, "release_s": 0.3,
+              "cooldown_s": 0.5}
 
 
 def _free_port() -> int:
@@ -65,6 +84,7 @@ class Observed:
     """What the demo saw on the bus, with its own receive times (wall clock)."""
 
     decisions: list[tuple[float, dict]] = field(default_factory=list)
+    directives: list[tuple[float, dict]] = field(default_factory=list)
     markers: list[dict] = field(default_factory=list)
     robot: list[tuple[float, dict]] = field(default_factory=list)
 
@@ -141,35 +161,72 @@ def trial_table(obs: Observed, t_end: float) -> list[dict]:
     return rows
 
 
-def summarise(obs: Observed, fetches: list[dict], robot_t0_wall: float, t_end: float) -> dict:
+def trial_of(cues: list[dict], t_wall: float) -> dict | None:
+    """The left/right cue whose trial (cue to LABEL_POST_S after its action) holds ``t_wall``."""
+    for m in cues:
+        if m["t"] <= t_wall < m["t"] + (m.get("duration") or 4.0) + LABEL_POST_S:
+            return m
+    return None
+
+
+def directive_outcomes(obs: Observed, t_start: float, t_end: float, mode: str) -> dict:
+    """The outcome metrics (daemon.offline.outcomes) of the directives seen on the bus.
+
+    Trials are the left/right cues that ended before ``t_end``; in cued mode a trial's onset is
+    its go cue (the cue its directive answers). Clean rest: from 2 s after a rest marker to the
+    next cue.
+    """
+    from daemon.decision import Side
+    from daemon.offline.outcomes import SETTLE_S, Event, OutcomeMode, Trial, outcomes
+
+    marks = sorted(obs.markers, key=lambda m: m["t"])
+    trials, rest = [], []
+    for i, m in enumerate(marks):
+        end = m["t"] + (m.get("duration") or 0.0)
+        if m["label"] in ("left", "right") and end <= t_end:
+            go = next((g["t"] for g in marks[i + 1:] if g["label"] == "go" and g["t"] < end), None)
+            onset = go if mode == "cued" and go is not None else m["t"]
+            trials.append(Trial(onset, end, Side(m["label"])))
+        elif m["label"] == "rest":
+            nxt = next((c["t"] for c in marks[i + 1:] if c["label"] in ("left", "right")), t_end)
+            if min(nxt, t_end) > m["t"] + SETTLE_S:
+                rest.append((m["t"] + SETTLE_S, min(nxt, t_end)))
+    events = [Event(d["t_source"], Side(d["side"]), d.get("t_cue")) for _, d in obs.directives]
+    out = outcomes(events, trials, rest, t_end - t_start,
+                   OutcomeMode.CUED if mode == "cued" else OutcomeMode.SELF_PACED, (0.0, LABEL_POST_S))
+    return {k: (None if isinstance(v, float) and v != v else v) for k, v in out.items()}  # NaN -> null
+
+
+def summarise(obs: Observed, fetches: list[dict], robot_t0_wall: float, t_end: float,
+              t_start: float | None = None, mode: str = "cued") -> dict:
     rows = trial_table(obs, t_end)
     lat = np.asarray([recv - d["t_source"] for recv, d in obs.decisions]) * 1e3
     decided = [r for r in rows if r["decision"] != "none"]
     cues = [m for m in obs.markers if m["label"] in ("left", "right")]
 
-    def cue_at(t_wall: float) -> str | None:
-        current = None
-        for m in cues:
-            if m["t"] <= t_wall:
-                current = m["label"]
-        return current
-
     fetch_rows = []
     for f in fetches:
-        wall = robot_t0_wall + f["t_start"]
-        fetch_rows.append({**{k: f[k] for k in ("side", "outcome", "grasp_error_m")}, "cue": cue_at(wall)})
+        trial = trial_of(cues, robot_t0_wall + f["t_start"])
+        fetch_rows.append({**{k: f[k] for k in ("side", "outcome", "grasp_error_m")},
+                           "cue": trial["label"] if trial else None})
     sample = [r["sample_correct"] for r in rows if r["sample_correct"] is not None]
+    t_start = obs.decisions[0][1]["t_source"] if t_start is None and obs.decisions else t_start
     return {
+        "mode": mode,
         "trials": len(rows),
         "sample_accuracy": float(np.mean(sample)) if sample else None,
         "decision_accuracy": (sum(r["decision"] == r["cue"] for r in decided) / len(decided)) if decided else None,
         "decided_trials": len(decided),
         "decisions": len(obs.decisions),
+        "directives": len(obs.directives),
         "latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "fetches": len(fetch_rows),
         "fetched_correctly": sum(1 for f in fetch_rows if f["outcome"] == "delivered" and f["side"] == f["cue"]),
+        "false_fetches": sum(1 for f in fetch_rows if f["cue"] is None),
+        "outcomes": directive_outcomes(obs, t_start, t_end, mode) if t_start is not None else None,
         "fetch_detail": fetch_rows,
+        "directive_detail": [d for _, d in obs.directives],
         "trial_detail": rows,
     }
 
@@ -236,13 +293,20 @@ async def demo(args: argparse.Namespace) -> dict:
         model_path = Path(args.model) if args.model else (
             calibrate_eegmmidb(args.data_path, args.subject, calib, out) if gen is None
             else calibrate_synthetic(calibration, calib, out))
+        cued = args.mode == "cued"
+        # Cued: the synthetic source's go cues are the cues (its left/right markers instruct);
+        # a replay has no go cues, so its left/right cues are.
+        cue_markers = ["go"] if gen is not None else ["left", "right"]
+        decision = base.engine.decision.model_copy(update={"mode": "cued" if cued else "self_paced"})
         cfg = base.model_copy(update={
             "bus": bus,
             # A small GIF without multisampling: OSMesa renders it in half the time.
             "robot": base.robot.model_copy(update={"record_fps": 10.0, "record_width": 320, "record_height": 240,
-                                                   "record_antialias": 0}),
+                                                   "record_antialias": 0, **DEMO_ROBOT}),
             "service": base.service.model_copy(update={"default_model": str(model_path.resolve()),
-                                                       "model_dir": str(out.resolve())}),
+                                                       "model_dir": str(out.resolve()),
+                                                       "cue_markers": cue_markers}),
+            "engine": base.engine.model_copy(update={"decision": decision}),
         })
         daemon_z, robot_z, src_z, obs_z = (open_session(bus) for _ in range(4))
         sessions += [daemon_z, robot_z, src_z, obs_z]
@@ -252,6 +316,8 @@ async def demo(args: argparse.Namespace) -> dict:
         subs = [
             declare_loop_subscriber(obs_z, f"{prefix}/*/decision", loop,
                                     lambda r: obs.decisions.append((r.received, json.loads(r.payload)))),
+            declare_loop_subscriber(obs_z, f"{prefix}/*/directive", loop,
+                                    lambda r: obs.directives.append((r.received, json.loads(r.payload)))),
             declare_loop_subscriber(obs_z, f"{prefix}/*/markers", loop,
                                     lambda r: obs.markers.append(json.loads(r.payload))),
             declare_loop_subscriber(obs_z, f"{prefix}/robot/state", loop,
@@ -281,18 +347,25 @@ async def demo(args: argparse.Namespace) -> dict:
             pub = StreamPublisher(src_z, prefix, synthetic_stream_info(gen, "demo"))
 
             def produce() -> None:
-                stream_synthetic(gen, pub, chunk=16, stop=stop_source)
+                stream_synthetic(gen, pub, chunk=16, stop=stop_source, go_cues=cued)
 
         source_thread = threading.Thread(target=produce, name="source", daemon=True)
         t_start = time.time()
         source_thread.start()
         last_show = 0.0
+        shown = 0
         while True:
             await asyncio.sleep(0.1)
             now = time.time()
             n_trials = sum(1 for m in obs.markers if m["label"] in ("left", "right"))
             if now - t_start >= args.duration or (args.trials and n_trials > args.trials):
                 break
+            for _, d in obs.directives[shown:] if not args.quiet else ():
+                cue = f" for cue {d['cue']}" if d.get("cue") else ""
+                p = "-" if d["probability"] is None else f"{d['probability']:.2f}"
+                print(f"t={now - t_start:6.1f}s DIRECTIVE {d['side']}{cue} (p={p}, evidence={d['evidence']:.2f})",
+                      file=sys.stderr, flush=True)
+            shown = len(obs.directives)
             if not args.quiet and now - last_show >= 0.5 and obs.decisions:
                 last_show = now
                 d = obs.decisions[-1][1]
@@ -313,7 +386,7 @@ async def demo(args: argparse.Namespace) -> dict:
         for s in subs:
             s.undeclare()
         pub.close()
-        summary = summarise(obs, robot_summary["fetches"], robot_t0, t_end)
+        summary = summarise(obs, robot_summary["fetches"], robot_t0, t_end, t_start, args.mode)
         summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
                        daemon_status=status.get("demo"))
         plot(obs, out / "probabilities.png")
