@@ -62,6 +62,7 @@ LABEL_PRE_S, LABEL_POST_S = -1.0, 1.0
 # A fetch belongs to a trial when it starts between the trial's cue and LABEL_POST_S after its
 # action period (the same span that labels its windows); one that starts elsewhere is a fetch
 # during rest (false_fetches).
+FINISH_S = 12.0  # at most this long after the live part for the last fetch to end
 # The demo's robot: fast enough that one fetch fits in one synthetic trial (see the docstring).
 DEMO_ROBOT = {"max_linear_speed_m_s": 0.6, "max_angular_speed_rad_s": 2.0,
               "attractor_gain": (6.0, 6.0, 6.0, 7.0, 7.0, 7.0), "grasp_close_s": 0.4, "release_s": 0.3,
@@ -172,7 +173,7 @@ def trial_of(cues: list[dict], t_wall: float) -> dict | None:
 def directive_outcomes(obs: Observed, t_start: float, t_end: float, mode: str) -> dict:
     """The outcome metrics (daemon.offline.outcomes) of the directives seen on the bus.
 
-    Trials are the left/right cues that ended before ``t_end``; in cued mode a trial's onset is
+    Trials are the left/right cues that ended LABEL_POST_S before ``t_end``; in cued mode a trial's onset is
     its go cue (the cue its directive answers). Clean rest: from 2 s after a rest marker to the
     next cue.
     """
@@ -183,7 +184,7 @@ def directive_outcomes(obs: Observed, t_start: float, t_end: float, mode: str) -
     trials, rest = [], []
     for i, m in enumerate(marks):
         end = m["t"] + (m.get("duration") or 0.0)
-        if m["label"] in ("left", "right") and end <= t_end:
+        if m["label"] in ("left", "right") and end + LABEL_POST_S <= t_end:  # as trial_table counts them
             go = next((g["t"] for g in marks[i + 1:] if g["label"] == "go" and g["t"] < end), None)
             onset = go if mode == "cued" and go is not None else m["t"]
             trials.append(Trial(onset, end, Side(m["label"])))
@@ -375,18 +376,22 @@ async def demo(args: argparse.Namespace) -> dict:
                 print(f"t={now - t_start:6.1f}s cue={cue:<5} decision={d['label']:<5} p(L/R)={p} "
                       f"votes={d['votes_left']:>2}/{d['votes_right']:<2} ({d['reason']:<15}) "
                       f"robot={r.get('task', '-')}->{r.get('target') or '-'}", file=sys.stderr, flush=True)
+        t_end = time.time()  # the live part ends: trials and fetches are counted up to here
+        # A fetch in progress finishes first (the stream keeps the daemon, so the robot, alive).
+        while robot.sim.fetches and robot.sim.fetches[-1].t_done is None and time.time() < t_end + FINISH_S:
+            await asyncio.sleep(0.1)
         stop_source.set()
         source_thread.join(timeout=5)
         await asyncio.sleep(0.5)
-        t_end = time.time()
-        status = {name: slot.session.status(t_end).model_dump() for name, slot in svc.streams.items()}
+        status = {name: slot.session.status(time.time()).model_dump() for name, slot in svc.streams.items()}
         stop.set()
         robot_summary = await asyncio.wait_for(robot_task, 10)
         await asyncio.wait_for(daemon_task, 10)
         for s in subs:
             s.undeclare()
         pub.close()
-        summary = summarise(obs, robot_summary["fetches"], robot_t0, t_end, t_start, args.mode)
+        fetches = [f for f in robot_summary["fetches"] if robot_t0 + f["t_start"] < t_end]
+        summary = summarise(obs, fetches, robot_t0, t_end, t_start, args.mode)
         summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
                        daemon_status=status.get("demo"))
         plot(obs, out / "probabilities.png")

@@ -9,18 +9,26 @@ import pytest
 
 
 @pytest.mark.slow
-def test_demo_runs_and_is_better_than_chance(tmp_path):
+def test_demo_fetches_what_the_cue_asked_for_and_nothing_during_rest(tmp_path):
+    """The README's first command at the default seed: the robot does its job."""
     out = tmp_path / "demo"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     proc = subprocess.run(
-        [sys.executable, "-m", "daemon", "demo", "--duration", "30", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=400, env=env, cwd=tmp_path,
+        [sys.executable, "-m", "daemon", "demo", "--duration", "60", "--out", str(out), "--quiet"],
+        capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["decisions"] >= 250  # 10 per second for 30 s, minus start-up
-    assert summary["trials"] >= 3 and summary["sample_accuracy"] > 0.5
-    assert summary["latency_ms_p50"] is not None and summary["fetches"] >= 1
+    assert summary["decisions"] >= 500  # 10 per second for 60 s, minus start-up
+    assert summary["trials"] >= 5 and summary["latency_ms_p50"] is not None
+    # No fetch starts during rest; at least half of the trials are acted on; >= 80% bring the cued object.
+    assert summary["false_fetches"] == 0, summary["fetch_detail"]
+    assert summary["fetches"] >= 0.5 * summary["trials"], summary["fetch_detail"]
+    assert summary["fetched_correctly"] >= 0.8 * summary["fetches"], summary["fetch_detail"]
+    outcomes = summary["outcomes"]
+    assert outcomes["mode"] == summary["mode"] == "cued" and outcomes["n_trials"] == summary["trials"]
+    assert outcomes["false_directives_per_min"] == 0.0  # cued: nothing between cues
+    assert summary["directives"] >= summary["fetches"]
     assert summary["daemon_status"]["samples_dropped"] == {}
     assert (out / "probabilities.png").stat().st_size > 10_000
     assert "video_error" not in summary, summary.get("video_error")

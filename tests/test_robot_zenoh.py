@@ -184,3 +184,29 @@ def test_estop_over_the_bus(bus):
     a = adapter.sim.telemetry.arrays()
     i0 = _halt_index(adapter, "estop")
     assert stop_time(a["t"][: i0 + 150], a["qd_ref"][: i0 + 150], i0, 1e-6) <= 0.2
+
+
+def test_over_the_bus_only_a_new_directive_moves_the_arm(bus):
+    """Confident decisions alone start nothing; a directive does, once, whatever its repeats."""
+
+    async def script(adapter, daemon):
+        sim = adapter.sim
+        await daemon.publish("none", 0.3)
+        for _ in range(10):  # 1 s of confident "left" decisions, no directive
+            daemon.seq += 16
+            daemon.pub.put(decision_json("left", time.time(), daemon.seq, daemon="d1"))
+            await asyncio.sleep(0.1)
+        assert not sim.fetches and sim.task.phase == "idle"
+        once = directive_json("right", time.time(), "9e" * 16, daemon="d1")
+        for _ in range(3):  # the same directive three times (a redelivery, a replay)
+            daemon.directive_pub.put(once)
+        await daemon.publish("none", 0.5)
+        again = directive_json("left", time.time(), "9e" * 16, daemon="d1")  # same id, other side
+        daemon.directive_pub.put(again)
+        await daemon.publish("none", 0.5)
+
+    adapter, summary = _run(bus, script)
+    assert [f["side"] for f in summary["fetches"]] == ["right"]
+    assert summary["fetches"][0]["retargeted_from"] == []
+    assert summary["directives"] == {"started": 1, "refused:directive_repeated": 3}
+    assert summary["refused"]["directive_repeated"] == 3
