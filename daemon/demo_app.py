@@ -12,9 +12,9 @@ against the cues.
 
 The robot acts only on directives. ``--mode cued`` (the default, the study's online protocol):
 the source publishes a ``go`` cue at each movement onset and the daemon answers each go cue
-with one directive from the evidence of ``decision.cue_span_s`` after it, so nothing is
-fetched during rest by construction. ``--mode self-paced``: the daemon commits whenever the
-decision policy does (docs/wire.md). The demo's robot moves at 0.6 m/s (the default 0.3 m/s
+with one directive (a side, or none) from the evidence of ``decision.cue_span_s`` after it,
+so nothing is fetched during rest by construction. The calibration learns the rest class
+(two stages). ``--mode self-paced``: the daemon commits whenever the evidence policy does. The demo's robot moves at 0.6 m/s (the default 0.3 m/s
 fetch takes longer than one synthetic trial, so the arm would still be busy with one trial
 when the next one asks).
 """
@@ -102,15 +102,17 @@ def record_calibration(gen, trials: int):
 
 
 def calibrate_synthetic(rec, engine_cfg, out: Path) -> Path:
-    """Train on a calibration recording of synthetic EEG; write ``out/model.npz``."""
+    """Train on a calibration recording of synthetic EEG, left/right and clean rest (the
+    two-stage model, daemon.training); write ``out/model.npz``. The decision levels stay the
+    defaults: their CV search (``intentd train``) takes minutes, too long for a demo."""
     from daemon.model import save_model
-    from daemon.offline.labelling import cue_labels
-    from daemon.training import LabelledData, fit_model
+    from daemon.offline.labelling import REST_SETTLE_S
+    from daemon.training import calibration_blocks, fit_model, labelled_from_cues
 
-    labels, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s=LABEL_PRE_S, post_s=LABEL_POST_S)
     _progress("calibration: training", 0.1)
-    res = fit_model([LabelledData(rec.data, rec.sfreq, rec.channels, labels, tri)], engine_cfg,
-                    {"dataset": "synthetic", "subject": rec.subject, "trials": len(np.unique(tri[tri >= 0]))})
+    item = calibration_blocks(labelled_from_cues(rec, LABEL_PRE_S, LABEL_POST_S, REST_SETTLE_S))
+    res = fit_model([item], engine_cfg, {"dataset": "synthetic", "subject": rec.subject,
+                                         "trials": int(len(np.unique(item.trials[item.trials >= 0])))})
     _progress("calibration: training", 1.0)
     path = out / "model.npz"
     save_model(res.model, path)
