@@ -4,8 +4,11 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -13,7 +16,9 @@ def demo_run(tmp_path_factory):
     """The README's first command at the default seed, run once for the tests below."""
     tmp_path = tmp_path_factory.mktemp("demo")
     out = tmp_path / "demo"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    # The checkout's own code (not whatever intentd is installed), run from an empty folder.
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa"),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(
         [sys.executable, "-m", "daemon", "demo", "--duration", "60", "--out", str(out), "--quiet"],
         capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path,
