@@ -91,7 +91,8 @@ def test_directive_round_trip():
 @pytest.mark.parametrize("bad", [
     {"id": "5C" * 16}, {"id": "5c" * 15}, {"id": None}, {"side": "up"}, {"probability": 1.5},
     {"evidence": float("nan")}, {"rise_s": -1.0}, {"seq": -1}, {"t_source": None},
-    {"cue": None},  # cued without its cue
+    {"cue": None},  # a cue time without its cue
+    {"cue": None, "t_cue": None},  # cued without a cue
     {"t_cue": None},  # cue without its time
     {"mode": "self_paced"},  # self-paced with a cue
     {"mode": "self_paced", "cue": None, "t_cue": None, "side": "none"},  # self-paced none
