@@ -33,7 +33,7 @@ def _config(port: int, model_dir, decision: dict, **service):
 
 
 async def _stream(tmp_path, decision: dict, data, markers, **service):
-    """Run a daemon, publish ``data`` (4x real time) with ``markers`` [(sample, label)] after the
+    """Run a daemon, publish ``data`` (8x real time) with ``markers`` [(sample, label)] after the
     chunk holding their sample, as the sources do; return directives, decisions, status."""
     save_model(tiny_model(), tmp_path / "s1.npz")
     port = free_port()
@@ -58,7 +58,7 @@ async def _stream(tmp_path, decision: dict, data, markers, **service):
             while pending and pending[0][0] < a + CHUNK:
                 s, label = pending.pop(0)
                 pub.marker(label, T0 + s / FS, s)
-            await asyncio.sleep(CHUNK / FS / 4)
+            await asyncio.sleep(CHUNK / FS / 8)
         n = len(data) // CHUNK + (len(data) % CHUNK > 0)
         for _ in range(200):  # until every chunk was processed
             sess = svc.streams["s1"].session
