@@ -4,31 +4,58 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from tests.conftest import osmesa_missing
 
+ROOT = Path(__file__).resolve().parents[1]
 
-@pytest.mark.slow
-def test_demo_runs_and_is_better_than_chance(tmp_path):
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """The README's first command at the default seed, run once for the tests below."""
+    tmp_path = tmp_path_factory.mktemp("demo")
     out = tmp_path / "demo"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    # The checkout's own code (not whatever intentd is installed), run from an empty folder.
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa"),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(
-        [sys.executable, "-m", "daemon", "demo", "--duration", "30", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=400, env=env, cwd=tmp_path,
+        [sys.executable, "-m", "daemon", "demo", "--duration", "60", "--out", str(out), "--quiet"],
+        capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["decisions"] >= 250  # 10 per second for 30 s, minus start-up
-    assert summary["trials"] >= 3 and summary["sample_accuracy"] > 0.5
-    assert summary["latency_ms_p50"] is not None and summary["fetches"] >= 1
+    return proc, out, json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.slow
+def test_demo_acts_on_the_trials_and_never_during_rest(demo_run):
+    proc, out, summary = demo_run
+    assert summary["decisions"] >= 500  # 10 per second for 60 s, minus start-up
+    assert summary["trials"] >= 5 and summary["latency_ms_p50"] is not None
+    # No fetch starts during rest; at least half of the trials are acted on; better than chance.
+    assert summary["false_fetches"] == 0, summary["fetch_detail"]
+    assert summary["fetches"] >= 0.5 * summary["trials"], summary["fetch_detail"]
+    assert summary["fetched_correctly"] > 0.5 * summary["fetches"], summary["fetch_detail"]
+    outcomes = summary["outcomes"]
+    assert outcomes["mode"] == summary["mode"] == "cued" and outcomes["n_trials"] == summary["trials"]
+    assert outcomes["false_directives_per_min"] == 0.0  # cued: nothing between cues
+    assert summary["directives"] >= summary["fetches"]
     assert summary["daemon_status"]["samples_dropped"] == {}
     assert (out / "probabilities.png").stat().st_size > 10_000
     assert json.loads(proc.stdout)["trials"] == summary["trials"]
-    if env["MUJOCO_GL"] == "osmesa" and (missing := osmesa_missing()):
+    if os.environ.get("MUJOCO_GL", "osmesa") == "osmesa" and (missing := osmesa_missing()):
         # The demo ran and said why the video is missing; only the GIF goes unchecked.
         assert "libosmesa6" in summary["video_error"] and not (out / "robot.gif").exists()
         pytest.skip(f"robot.gif not checked: {missing}")
     assert "video_error" not in summary, summary.get("video_error")
     assert (out / "robot.gif").stat().st_size > 100_000
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 12: at the synthetic source's default difficulty the cued answers "
+                   "are right in about 70% of the trials (5 of 7 fetches at the default seed), short of 80%")
+def test_demo_fetches_bring_the_cued_object_80_percent(demo_run):
+    _, _, summary = demo_run
+    assert summary["fetched_correctly"] >= 0.8 * summary["fetches"], summary["fetch_detail"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import uuid
 
 import numpy as np
 import pytest
@@ -19,9 +20,10 @@ from daemon.bus import open_session
 from daemon.config import BusConfig, IntentdConfig, RobotConfig
 from daemon.wire import RobotState, WireError, decode_json
 from tests.conftest import free_port
-from tests.robot_fixtures import decision_json, stop_time
+from tests.robot_fixtures import decision_json, directive_json, stop_time
 
 DECISION_KEY = "intentd/subject01/decision"
+DIRECTIVE_KEY = "intentd/subject01/directive"
 TOKEN_KEY = "intentd/daemon/d1"
 
 
@@ -45,19 +47,25 @@ def bus():
 
 
 class FakeDaemonSide:
-    """Publishes decisions and holds the liveliness token (what the real daemon does on the bus)."""
+    """Publishes decisions and directives and holds the liveliness token (what the real daemon
+    does on the bus): a left/right ``label`` commits once, one directive after its first decision."""
 
     def __init__(self, session) -> None:
         self.session = session
         self.pub = session.declare_publisher(DECISION_KEY)
+        self.directive_pub = session.declare_publisher(DIRECTIVE_KEY)
         self.token = session.liveliness().declare_token(TOKEN_KEY)
         self.seq = 0
 
     async def publish(self, label: str, seconds: float, until=None, hz: float = 10.0) -> None:
         t_end = time.monotonic() + seconds
+        first = True
         while time.monotonic() < t_end:
             self.seq += 16
             self.pub.put(decision_json(label, time.time(), self.seq, daemon="d1"))
+            if first and label != "none":
+                self.directive_pub.put(directive_json(label, time.time(), uuid.uuid4().hex, daemon="d1"))
+            first = False
             await asyncio.sleep(1.0 / hz)
             if until is not None and until():
                 return
@@ -70,6 +78,7 @@ class FakeDaemonSide:
     def close(self) -> None:
         self.vanish()
         self.pub.undeclare()
+        self.directive_pub.undeclare()
 
 
 def _run(bus, script, **robot_overrides):
@@ -176,3 +185,29 @@ def test_estop_over_the_bus(bus):
     a = adapter.sim.telemetry.arrays()
     i0 = _halt_index(adapter, "estop")
     assert stop_time(a["t"][: i0 + 150], a["qd_ref"][: i0 + 150], i0, 1e-6) <= 0.2
+
+
+def test_over_the_bus_only_a_new_directive_moves_the_arm(bus):
+    """Confident decisions alone start nothing; a directive does, once, whatever its repeats."""
+
+    async def script(adapter, daemon):
+        sim = adapter.sim
+        await daemon.publish("none", 0.3)
+        for _ in range(10):  # 1 s of confident "left" decisions, no directive
+            daemon.seq += 16
+            daemon.pub.put(decision_json("left", time.time(), daemon.seq, daemon="d1"))
+            await asyncio.sleep(0.1)
+        assert not sim.fetches and sim.task.phase == "idle"
+        once = directive_json("right", time.time(), "9e" * 16, daemon="d1")
+        for _ in range(3):  # the same directive three times (a redelivery, a replay)
+            daemon.directive_pub.put(once)
+        await daemon.publish("none", 0.5)
+        again = directive_json("left", time.time(), "9e" * 16, daemon="d1")  # same id, other side
+        daemon.directive_pub.put(again)
+        await daemon.publish("none", 0.5)
+
+    adapter, summary = _run(bus, script)
+    assert [f["side"] for f in summary["fetches"]] == ["right"]
+    assert summary["fetches"][0]["retargeted_from"] == []
+    assert summary["directives"] == {"started": 1, "refused:directive_repeated": 3}
+    assert summary["refused"]["directive_repeated"] == 3

@@ -43,3 +43,8 @@ class ServiceConfig(Section):
         "default host-pid; set a stable one so that a restarted daemon takes back the same streams",
     )
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
+    cue_markers: list[Literal["go", "left", "right"]] = Field(
+        ["go", "left", "right"], min_length=1,
+        description="decision.mode cued: marker labels that are cues (only [go] when the source also "
+        "publishes go cues after its left/right instructions)",
+    )
