@@ -48,7 +48,7 @@ def bus():
 
 class FakeDaemonSide:
     """Publishes decisions and directives and holds the liveliness token (what the real daemon
-    does on the bus): a left/right ``label`` commits once, one directive after its first decision."""
+    does on the bus): a left/right ``label`` commits once, one directive after its second decision."""
 
     def __init__(self, session) -> None:
         self.session = session
@@ -59,13 +59,16 @@ class FakeDaemonSide:
 
     async def publish(self, label: str, seconds: float, until=None, hz: float = 10.0) -> None:
         t_end = time.monotonic() + seconds
-        first = True
+        n = 0
         while time.monotonic() < t_end:
             self.seq += 16
             self.pub.put(decision_json(label, time.time(), self.seq, daemon="d1"))
-            if first and label != "none":
+            # The directive follows the decisions (a real daemon decides >= 2 s before it commits):
+            # the two travel on separate subscribers, so one sent with the first decision could
+            # overtake it and meet a robot that has no decision yet (halted: no_decisions).
+            if n == 1 and label != "none":
                 self.directive_pub.put(directive_json(label, time.time(), uuid.uuid4().hex, daemon="d1"))
-            first = False
+            n += 1
             await asyncio.sleep(1.0 / hz)
             if until is not None and until():
                 return
@@ -91,6 +94,11 @@ def _run(bus, script, **robot_overrides):
         runner = asyncio.create_task(adapter.run(stop))
         await asyncio.sleep(0.3)  # subscribers declared
         daemon = FakeDaemonSide(daemon_session)
+        # As with a real daemon (token at start-up, first directive >= 2 s later), the robot
+        # sees the token before the first directive: the two arrive on separate subscribers.
+        deadline = time.monotonic() + 5.0
+        while "d1" not in adapter.sim.safety.alive and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
         try:
             await script(adapter, daemon)
         finally:
