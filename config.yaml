@@ -24,9 +24,13 @@ engine:  # signal path and classifier
     order: 4
     # use the time derivative x_t - x_{t-1} (bool)
     derivative: true
+    # filter bank: band edges of each branch, features concatenated (empty: the single band) (tuple[tuple[float, float], ...])
+    bank: []
   features:  # covariance features
     # covariance window in samples (320 = 2 s at 160 Hz) (int; >= 16, <= 16384)
     window: 320
+    # window ensemble: one covariance per window and band (empty: the single window) (tuple[int, ...])
+    ensemble: []
     # feature: tangent-space vector, or the covariance's upper triangle (one of tangent / covariance)
     kind: "tangent"
     # eps: C + eps*trace(C)/n*I; shrinkage: (1-a)C + a*trace(C)/n*I (one of eps / shrinkage / none)

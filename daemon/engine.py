@@ -19,20 +19,42 @@ from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
 from daemon.decision import DecisionOutput, DecisionStage
 from daemon.dsp import SignalChain
+from daemon.dsp.bank import ChainBank
 from daemon.features import SlidingCovariance, TangentSpace, regularize, upper
+from daemon.features.filterbank import CovarianceBank, TangentBank, branch_sources
 from daemon.model import Model
 
 FLAT_RATIO = 1e-6  # a channel whose variance is below this fraction of the mean is flat (dead)
 
 
-def make_chain(engine: EngineConfig, n_channels: int, fs_in: float) -> SignalChain:
+def make_chain(engine: EngineConfig, n_channels: int, fs_in: float) -> SignalChain | ChainBank:
+    """The stream's DSP: one chain, or a filter bank (output (m, n_bands, n)) when the engine
+    has several branches."""
     d = engine.dsp
+    if is_bank(engine):
+        return ChainBank(n_channels, fs_in, d.sfreq, d.bands, d.order, d.derivative)
     return SignalChain(n_channels, fs_in, d.sfreq, tuple(d.band), d.order, d.derivative)
 
 
-def make_covariance(engine: EngineConfig, n_channels: int) -> SlidingCovariance:
+def make_covariance(engine: EngineConfig, n_channels: int) -> SlidingCovariance | CovarianceBank:
     f = engine.features
+    if is_bank(engine):
+        branches = engine.branches
+        return CovarianceBank(n_channels, [w for _, w in branches], branch_sources(engine.dsp.bands, branches),
+                              f.refresh_every)
     return SlidingCovariance(n_channels, f.window, f.refresh_every)
+
+
+def is_bank(engine: EngineConfig) -> bool:
+    """Several (band, window) branches: covariances are (n_branches, n, n) stacks."""
+    return len(engine.branches) > 1
+
+
+def make_tangent(model: Model) -> TangentSpace | TangentBank | None:
+    """The model's tangent projection: at its reference, or one per branch of a filter bank."""
+    if model.engine.features.kind != "tangent":
+        return None
+    return TangentBank(model.reference) if is_bank(model.engine) else TangentSpace(model.reference)
 
 
 def finite_runs(x: np.ndarray) -> Iterator[tuple[int, int, bool]]:
@@ -53,6 +75,7 @@ def batch_covariances(
 
     ``data`` (n_samples, n_channels) at ``fs_in``. Returns (covs (K, n, n), index (K,)) where
     ``index`` is the sample (at the model rate) that ends each window. Same code as the live path.
+    With a filter bank (:func:`is_bank`) covs are (K, n_branches, n, n) stacks.
     Non-finite rows restart the signal chain (as in the live path).
     """
     n = data.shape[1]
@@ -72,7 +95,8 @@ def batch_covariances(
             out.append(c[complete])
             idx.append(pos[on_stride][complete])
             t += len(y)
-    covs = np.concatenate(out) if out else np.zeros((0, n, n))
+    stack = (len(engine.branches),) if is_bank(engine) else ()
+    covs = np.concatenate(out) if out else np.zeros((0, *stack, n, n))
     return regularized(covs, engine), (np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64))
 
 
@@ -82,14 +106,17 @@ def regularized(covs: np.ndarray, engine: EngineConfig) -> np.ndarray:
 
 
 def degenerate(covs: np.ndarray) -> np.ndarray:
-    """Windows with a flat channel (dead electrode) or a non-finite entry."""
+    """Windows with a flat channel (dead electrode) or a non-finite entry (a filter-bank stack
+    (K, n_branches, n, n) is degenerate when any of its branches is)."""
+    if covs.ndim == 4:
+        return degenerate(covs.reshape(-1, *covs.shape[-2:])).reshape(covs.shape[:2]).any(axis=1)
     diag = np.diagonal(covs, axis1=-2, axis2=-1)
     finite = np.all(np.isfinite(covs.reshape(len(covs), -1)), axis=1)
     mean = np.where(finite, diag.mean(axis=-1), 1.0)
     return ~finite | np.any(diag <= FLAT_RATIO * mean[:, None], axis=-1) | (mean <= 0)
 
 
-def features(covs: np.ndarray, kind: str, tangent: TangentSpace | None) -> tuple[np.ndarray, np.ndarray]:
+def features(covs: np.ndarray, kind: str, tangent: TangentSpace | TangentBank | None) -> tuple[np.ndarray, np.ndarray]:
     """Feature vectors of regularised covariances and a validity mask."""
     if kind == "covariance":
         return upper(covs), np.ones(len(covs), dtype=bool)
@@ -195,10 +222,12 @@ class StreamEngine:
         if art.enabled or ada.enabled:
             if self.engine.features.kind != "tangent" or self.evaluator.input_kind == "matrix":
                 raise ValueError("artifact rejection and re-centring need tangent-space features")
+            if is_bank(self.engine):
+                raise ValueError("artifact rejection and re-centring work on a single branch (no filter bank)")
             self.live = LiveAdaptation(model, art, ada)
         self.chain = make_chain(self.engine, n, fs_in)
         self.cov = make_covariance(self.engine, n)
-        self.tangent = TangentSpace(model.reference) if self.engine.features.kind == "tangent" else None
+        self.tangent = make_tangent(model)
         d = decision or self.engine.decision
         self.stage = DecisionStage(d.threshold, d.queue, d.majority)
         self.counters = EngineCounters()

@@ -20,6 +20,7 @@ from daemon.classifier import Trained, fit_classifier
 from daemon.config.engine import EngineConfig
 from daemon.engine import batch_covariances, features
 from daemon.features import TangentSpace
+from daemon.features.filterbank import TangentBank
 from daemon.model import Model, with_id
 
 
@@ -36,7 +37,7 @@ class LabelledData:
 
 @dataclass
 class WindowSet:
-    covs: np.ndarray  # (K, n, n) regularised
+    covs: np.ndarray  # (K, n, n) regularised, or (K, n_branches, n, n) for a filter bank
     y: np.ndarray  # (K,)
     groups: np.ndarray  # (K,) trial ids, unique across recordings
 
@@ -63,8 +64,9 @@ def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int 
         gs.append(tri[keep] + offset)
         offset += int(item.trials.max(initial=-1)) + 1
     n = len(items[0].channels)
+    stack = (len(engine.branches),) if len(engine.branches) > 1 else ()
     return WindowSet(
-        np.concatenate(covs) if covs else np.zeros((0, n, n)),
+        np.concatenate(covs) if covs else np.zeros((0, *stack, n, n)),
         np.concatenate(ys) if ys else np.zeros(0, np.int64),
         np.concatenate(gs) if gs else np.zeros(0, np.int64),
     )
@@ -80,14 +82,22 @@ def library_versions() -> dict[str, str]:
     return out
 
 
+def training_reference(covs: np.ndarray) -> np.ndarray:
+    """Riemannian mean of the training covariances; per branch for filter-bank stacks
+    (K, n_branches, n, n) -> (n_branches, n, n)."""
+    if covs.ndim == 4:
+        return np.stack([mean_riemann(covs[:, k]) for k in range(covs.shape[1])])
+    return mean_riemann(covs)
+
+
 def fit_windows(
     ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None
 ) -> TrainResult:
     """Reference = Riemannian mean of the training covariances; classifier on tangent vectors."""
     if len(np.unique(ws.y)) != 2:
         raise ValueError("training needs windows of both classes (left and right)")
-    reference = mean_riemann(ws.covs)
-    tangent = TangentSpace(reference)
+    reference = training_reference(ws.covs)
+    tangent = TangentBank(reference) if ws.covs.ndim == 4 else TangentSpace(reference)
     x, valid = features(ws.covs, engine.features.kind, tangent)
     if not valid.all():
         raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -15,17 +15,30 @@ class DspConfig(Section):
     band: tuple[float, float] = Field((5.0, 15.0), description="band-pass edges in Hz (low, high)")
     order: int = Field(4, ge=1, le=10, description="Butterworth order of the causal band-pass")
     derivative: bool = Field(True, description="use the time derivative x_t - x_{t-1}")
+    bank: tuple[tuple[float, float], ...] = Field(
+        (), max_length=16,
+        description="filter bank: band edges of each branch, features concatenated (empty: the single band)",
+    )
 
     @model_validator(mode="after")
     def _band_ok(self) -> DspConfig:
-        lo, hi = self.band
-        if not 0 < lo < hi < self.sfreq / 2:
-            raise ValueError(f"band {self.band} must satisfy 0 < low < high < sfreq/2 = {self.sfreq / 2}")
+        for lo, hi in (self.band, *self.bank):
+            if not 0 < lo < hi < self.sfreq / 2:
+                raise ValueError(f"band ({lo}, {hi}) must satisfy 0 < low < high < sfreq/2 = {self.sfreq / 2}")
         return self
+
+    @property
+    def bands(self) -> tuple[tuple[float, float], ...]:
+        """The bands of the branches: ``bank``, or the single ``band``."""
+        return tuple(self.bank) or (tuple(self.band),)
 
 
 class FeatureConfig(Section):
     window: int = Field(320, ge=16, le=16384, description="covariance window in samples (320 = 2 s at 160 Hz)")
+    ensemble: tuple[Annotated[int, Field(ge=16, le=16384)], ...] = Field(
+        (), max_length=8,
+        description="window ensemble: one covariance per window and band (empty: the single window)",
+    )
     kind: Literal["tangent", "covariance"] = Field(
         "tangent", description="feature: tangent-space vector, or the covariance's upper triangle"
     )
@@ -40,6 +53,12 @@ class FeatureConfig(Section):
     train_stride: int = Field(
         8, ge=1, le=1024, description="use every N-th window for training (neighbours are near duplicates)"
     )
+
+
+    @property
+    def windows(self) -> tuple[int, ...]:
+        """The windows of the branches: ``ensemble``, or the single ``window``."""
+        return tuple(self.ensemble) or (self.window,)
 
 
 class ClassifierConfig(Section):
@@ -74,3 +93,20 @@ class EngineConfig(Section):
     adaptation: AdaptationConfig = Field(
         default_factory=AdaptationConfig, description="unsupervised re-centring to session drift"
     )
+
+    @property
+    def branches(self) -> tuple[tuple[tuple[float, float], int], ...]:
+        """(band, window) of each branch of the filter bank, bands outer: one branch unless
+        ``dsp.bank`` or ``features.ensemble`` is set."""
+        return tuple((b, w) for b in self.dsp.bands for w in self.features.windows)
+
+    @model_validator(mode="after")
+    def _bank_ok(self) -> EngineConfig:
+        if len(self.branches) > 1:
+            if self.features.kind != "tangent":
+                raise ValueError("a filter bank or window ensemble needs tangent-space features")
+            if self.classifier.kind == "mdm":
+                raise ValueError("a filter bank or window ensemble needs a vector classifier (not mdm)")
+            if self.artifact.enabled or self.adaptation.enabled:
+                raise ValueError("artifact rejection and re-centring work on a single branch (no filter bank)")
+        return self

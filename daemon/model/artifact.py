@@ -6,7 +6,9 @@ Layout (``np.savez``, loaded with ``allow_pickle=False``):
   engine configuration (DSP, features, classifier, decision defaults), classifier kind,
   provenance (dataset, subject, runs, date, scores, library versions), and a manifest of
   every array (shape, dtype, SHA-256).
-- ``reference``: (n, n) SPD reference of the tangent space (Riemannian mean of training covs).
+- ``reference``: (n, n) SPD reference of the tangent space (Riemannian mean of training covs),
+  or (n_branches, n, n), one per branch, for a filter bank (``EngineConfig.branches``; older
+  files have one branch and load unchanged).
 - ``clf.<name>``: classifier parameters (see ``daemon.classifier.PARAM_SCHEMA``).
 
 ``model_id`` is ``sha256:`` + the hash of the metadata (without the id) and all arrays, so a
@@ -199,11 +201,14 @@ def validate_model(model: Model) -> None:
     if n < 1 or len(set(model.channels)) != n or not all(isinstance(c, str) and c for c in model.channels):
         raise ArtifactError("channel names must be non-empty, unique strings")
     ref = np.asarray(model.reference)
-    if ref.shape != (n, n):
-        raise ArtifactError(f"reference is {ref.shape}, expected ({n}, {n}) for {n} channels")
-    if not np.all(np.isfinite(ref)) or not np.allclose(ref, ref.T, rtol=1e-10, atol=0):
+    n_branches = len(model.engine.branches)
+    expected = (n, n) if n_branches == 1 else (n_branches, n, n)
+    if ref.shape != expected:
+        raise ArtifactError(f"reference is {ref.shape}, expected {expected} for {n} channels and "
+                            f"{n_branches} filter-bank branches")
+    if not np.all(np.isfinite(ref)) or not np.allclose(ref, np.swapaxes(ref, -1, -2), rtol=1e-10, atol=0):
         raise ArtifactError("reference is not a finite symmetric matrix")
-    if np.linalg.eigvalsh(ref)[0] <= 0:
+    if np.min(np.linalg.eigvalsh(ref)[..., 0]) <= 0:
         raise ArtifactError("reference is not positive definite")
     if model.classifier not in PARAM_SCHEMA:
         raise ArtifactError(f"unknown classifier kind {model.classifier!r}")
@@ -216,7 +221,7 @@ def validate_model(model: Model) -> None:
             raise ArtifactError(f"parameter {k!r} has {a.ndim} dimensions, expected {ndim}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ArtifactError(f"parameter {k!r} has non-finite values")
-    d = n * (n + 1) // 2
+    d = n_branches * n * (n + 1) // 2  # tangent vectors of the branches, concatenated
     p = model.params
     kind = model.classifier
     if kind == "svm" and (p["support_vectors"].shape[1] != d or p["dual_coef"].shape[0] != p["support_vectors"].shape[0]):
