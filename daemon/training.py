@@ -204,3 +204,48 @@ def train_subject(
     with threadpool_limits(1):
         result = fit_model(items, engine, prov)
     return SubjectTraining(result, found, time.perf_counter() - t0)
+
+
+def train_selected(
+    recordings: Sequence, base: EngineConfig, pipelines=None, provenance: dict | None = None, progress=None
+) -> SubjectTraining:
+    """Choose a whole pipeline by nested block CV, then fit it on all ``recordings``.
+
+    See :func:`daemon.offline.candidates.select_pipeline`. The model is trained on the cue
+    span (no label shift) with the C chosen by block CV on all training trials.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training runs of one subject with left/right cue events.
+    base : EngineConfig
+        Settings that the pipelines do not set (order, regularisation, decision stage).
+    pipelines : sequence of Pipeline, optional
+        Candidates, simplest first (default ``candidates.DEFAULT_PIPELINES``).
+    provenance : dict, optional
+    progress : callable, optional
+        ``progress(what, done, total)``.
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from daemon.offline import candidates
+    from daemon.offline.regions import CHANNEL_SETS, select
+
+    t0 = time.perf_counter()
+    with threadpool_limits(1):
+        sel = candidates.select_pipeline(recordings, base, pipelines or candidates.DEFAULT_PIPELINES,
+                                         progress=progress)
+        p = sel.chosen.pipeline
+        engine = p.engine(base, C=sel.C)
+        recs = [select(r, CHANNEL_SETS[p.channels]) for r in recordings]
+        items = [calibration_blocks(labelled_from_cues(r)) for r in recs]
+        prov = {
+            "labelling": {"source": "cue", "pre_s": 0.0, "post_s": 0.0},
+            "channel_set": p.channels,
+            "selection": {"chosen": p.name, "pipeline": p.describe(), "C": sel.C, "candidates": sel.table()},
+            **(provenance or {}),
+        }
+        result = fit_model(items, engine, prov)
+    return SubjectTraining(result, sel, time.perf_counter() - t0)

@@ -61,3 +61,21 @@ def evaluate_baselines(train: Sequence, test: Sequence, stride: int = 8) -> dict
             m.fit(xc, y)
         out[name] = float(np.mean(m.predict(tc) == ty))
     return out
+
+
+def cross_validate_baselines(recordings: Sequence, folds: int = 4, stride: int = 16) -> dict[str, list[float]]:
+    """Per-fold accuracy of each baseline under the training search's contiguous-block folds
+    (:func:`daemon.offline.search.grouped_folds`) on ``recordings`` (cue span)."""
+    from daemon.offline.search import grouped_folds
+
+    xc, y, g = baseline_windows(recordings, stride)
+    out: dict[str, list[float]] = {name: [] for name in NAMES}
+    for tr, te in grouped_folds(y, g, folds):
+        for name in NAMES:
+            m = make(name)
+            if name == "ts_svm_moabb":
+                m.fit(xc[tr], y[tr], gridsearchcv__groups=g[tr])
+            else:
+                m.fit(xc[tr], y[tr])
+            out[name].append(float(np.mean(m.predict(xc[te]) == y[te])))
+    return out

@@ -1,0 +1,220 @@
+"""Model selection among a few whole pipelines, by nested contiguous-block CV in the training runs.
+
+A :class:`Pipeline` is a complete, live-runnable configuration: channel set, the bands and
+windows of its filter bank (one branch = one band x one window), the derivative, the
+classifier. Its covariances come from the live path's own code
+(:func:`daemon.offline.search.all_windows` -> :func:`daemon.engine.batch_covariances`, a
+filter bank's (K, branches, n, n) stacks included), its features from the engine's tangent
+projection (:class:`daemon.features.filterbank.TangentBank`), its classifier from
+:mod:`daemon.classifier`, scored through the live evaluator.
+
+Scoring (:func:`cross_validate`): the outer folds hold out contiguous blocks of trials
+(:func:`daemon.offline.search.grouped_folds`); on each outer training side the tangent
+reference is the Riemannian mean of the training windows only, and the classifier's C is
+chosen by an inner grouped block CV on the same training side (nested: the held-out block
+never chooses anything). Every pipeline is scored on the cue span of the held-out trials.
+
+Selection (:func:`choose`): the one-standard-error rule. Pipelines are listed simplest first;
+the first whose mean CV accuracy is within one standard error (over outer folds) of the best
+mean wins, so a richer pipeline has to beat the simpler ones by more than the CV noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from daemon.classifier import fit_classifier, make_evaluator
+from daemon.config.engine import ClassifierConfig, EngineConfig
+from daemon.engine import features
+from daemon.features import TangentSpace
+from daemon.features.filterbank import TangentBank
+from daemon.offline.regions import CHANNEL_SETS, select
+from daemon.offline.search import all_windows, grouped_folds, split_windows, window_labels
+from daemon.training import training_reference
+
+Progress = Callable[[str, int, int], None]
+ClassifierKind = Literal["logreg", "svm"]
+
+Band = tuple[float, float]
+FILTER_BANK: tuple[Band, ...] = ((5.0, 8.0), (8.0, 12.0), (12.0, 16.0), (16.0, 24.0), (24.0, 32.0))
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """One candidate: everything that is not a classifier hyper-parameter."""
+
+    name: str
+    channels: str  # key of daemon.offline.regions.CHANNEL_SETS
+    bands: tuple[Band, ...]
+    windows: tuple[int, ...] = (320,)
+    classifier: ClassifierKind = "logreg"
+    derivative: bool = True
+
+    def __post_init__(self) -> None:
+        if self.channels not in CHANNEL_SETS:
+            raise ValueError(f"unknown channel set {self.channels!r}; one of {sorted(CHANNEL_SETS)}")
+        if self.classifier not in ("logreg", "svm"):
+            raise ValueError(f"classifier must be 'logreg' or 'svm', got {self.classifier!r}")
+        if not self.bands or not self.windows:
+            raise ValueError("a pipeline needs at least one band and one window")
+
+    @property
+    def n_branches(self) -> int:
+        return len(self.bands) * len(self.windows)
+
+    def engine(self, base: EngineConfig, C: float | None = None) -> EngineConfig:
+        """``base`` running this pipeline (single branch: dsp.band / features.window)."""
+        bank = len(self.bands) > 1
+        ensemble = len(self.windows) > 1
+        dsp = base.dsp.model_copy(update={
+            "band": self.bands[0], "bank": self.bands if bank else (), "derivative": self.derivative,
+        })
+        feats = base.features.model_copy(update={
+            "kind": "tangent", "window": self.windows[0], "ensemble": self.windows if ensemble else (),
+        })
+        clf = base.classifier.model_copy(update={"kind": self.classifier, **({"C": C} if C else {})})
+        return EngineConfig.model_validate({
+            **base.model_dump(), "dsp": dsp.model_dump(), "features": feats.model_dump(),
+            "classifier": clf.model_dump(),
+        })
+
+    def describe(self) -> str:
+        bands = ", ".join(f"{a:g}-{b:g}" for a, b in self.bands)
+        wins = "/".join(f"{w / 160:g}" for w in self.windows)
+        return f"{self.channels}, {bands} Hz, {wins} s, {self.classifier}{'' if self.derivative else ', no d/dt'}"
+
+
+#: The shipped candidates, simplest first (the order is the tie-break of :func:`choose`).
+DEFAULT_PIPELINES: tuple[Pipeline, ...] = (
+    Pipeline("ts_8-30_logreg", "sensorimotor", ((8.0, 30.0),)),
+    Pipeline("ts_8-30_svm", "sensorimotor", ((8.0, 30.0),), classifier="svm"),
+    Pipeline("fb5_logreg", "sensorimotor", FILTER_BANK),
+)
+DEFAULT_CS: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0)
+
+
+@dataclass(frozen=True)
+class Scored:
+    """Nested-CV result of one pipeline."""
+
+    pipeline: Pipeline
+    fold_scores: tuple[float, ...]
+    fold_C: tuple[float, ...]
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.fold_scores)) if self.fold_scores else 0.0
+
+    @property
+    def sem(self) -> float:
+        k = len(self.fold_scores)
+        return float(np.std(self.fold_scores, ddof=1) / np.sqrt(k)) if k > 1 else 0.0
+
+    def row(self) -> dict:
+        return {"name": self.pipeline.name, "pipeline": self.pipeline.describe(), "cv_accuracy": self.mean,
+                "cv_sem": self.sem, "fold_scores": list(self.fold_scores), "fold_C": list(self.fold_C)}
+
+
+@dataclass
+class Selection:
+    chosen: Scored
+    scored: list[Scored] = field(default_factory=list)
+    C: float = 1.0  # chosen by block CV on all training trials, for the final fit
+
+    def table(self) -> list[dict]:
+        return [{**s.row(), "chosen": s is self.chosen} for s in self.scored]
+
+
+@dataclass
+class Labelled:
+    """Feature stacks of one pipeline on the training recordings, with both labellings."""
+
+    covs: np.ndarray  # (K, n, n) or (K, branches, n, n)
+    y: np.ndarray  # cue-span label (-1 outside a trial)
+    groups: np.ndarray  # trial id (-1 outside)
+
+
+def labelled_windows(recordings: Sequence, p: Pipeline, base: EngineConfig, stride: int) -> Labelled:
+    recs = [select(r, CHANNEL_SETS[p.channels]) for r in recordings]
+    w = all_windows(recs, p.engine(base), stride)
+    y, g = window_labels(recs, w, 0.0, 0.0)
+    return Labelled(w.covs, y, g)
+
+
+def tangent_vectors(covs: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    tangent = TangentBank(reference) if covs.ndim == 4 else TangentSpace(reference)
+    x, valid = features(covs, "tangent", tangent)
+    if not valid.all():
+        raise ValueError(f"{int((~valid).sum())} windows are not positive definite")
+    return x
+
+
+def _accuracy(p: Pipeline, base: EngineConfig, C: float, x: np.ndarray, y: np.ndarray, g: np.ndarray,
+              xe: np.ndarray, ye: np.ndarray) -> float:
+    cfg = ClassifierConfig.model_validate({**base.classifier.model_dump(), "kind": p.classifier, "C": C})
+    trained = fit_classifier(cfg, x, y, g)
+    proba = make_evaluator(p.classifier, trained.params).predict_proba(xe)
+    return float(np.mean(np.argmax(proba, axis=1) == ye))
+
+
+def choose_C(p: Pipeline, base: EngineConfig, x: np.ndarray, y: np.ndarray, g: np.ndarray,
+             Cs: Sequence[float], folds: int = 3) -> float:
+    """C of the best mean accuracy over contiguous trial blocks (ties: the smaller C)."""
+    splits = grouped_folds(y, g, folds)
+    best, best_score = Cs[0], -1.0
+    for C in Cs:
+        s = np.mean([_accuracy(p, base, C, x[tr], y[tr], g[tr], x[te], y[te]) for tr, te in splits])
+        if s > best_score + 1e-12:
+            best, best_score = C, s
+    return float(best)
+
+
+def cross_validate(recordings: Sequence, p: Pipeline, base: EngineConfig, folds: int = 4, stride: int = 16,
+                   Cs: Sequence[float] = DEFAULT_CS) -> Scored:
+    """Nested contiguous-block CV of ``p`` on ``recordings`` (see the module docstring)."""
+    lw = labelled_windows(recordings, p, base, stride)
+    scored = np.flatnonzero(lw.y >= 0)
+    outer = grouped_folds(lw.y[scored], lw.groups[scored], folds)
+    scores, chosen = [], []
+    for tr, ev in split_windows(lw.y, lw.groups, lw.groups, scored, outer):
+        ref = training_reference(lw.covs[tr])
+        x, xe = tangent_vectors(lw.covs[tr], ref), tangent_vectors(lw.covs[ev], ref)
+        y, g = lw.y[tr], lw.groups[tr]
+        C = choose_C(p, base, x, y, g, Cs) if len(Cs) > 1 else float(Cs[0])
+        scores.append(_accuracy(p, base, C, x, y, g, xe, lw.y[ev]))
+        chosen.append(C)
+    return Scored(p, tuple(scores), tuple(chosen))
+
+
+def choose(scored: Sequence[Scored]) -> Scored:
+    """One-standard-error rule over ``scored`` (simplest first)."""
+    best = max(scored, key=lambda s: s.mean)
+    return next(s for s in scored if s.mean >= best.mean - best.sem)
+
+
+def select_pipeline(recordings: Sequence, base: EngineConfig, pipelines: Sequence[Pipeline] = DEFAULT_PIPELINES,
+                    folds: int = 4, stride: int = 16, Cs: Sequence[float] = DEFAULT_CS,
+                    progress: Progress | None = None) -> Selection:
+    """Score every pipeline by nested block CV on the training ``recordings`` and choose one.
+
+    Only ``recordings`` are read: the test runs never take part in any choice.
+    """
+    out = []
+    for i, p in enumerate(pipelines):
+        out.append(cross_validate(recordings, p, base, folds, stride, Cs))
+        if progress:
+            progress(p.name, i + 1, len(pipelines) + 1)
+    chosen = choose(out)
+    # C for the final fit: block CV over all training trials.
+    p = chosen.pipeline
+    lw = labelled_windows(recordings, p, base, stride)
+    m = lw.y >= 0
+    x = tangent_vectors(lw.covs[m], training_reference(lw.covs[m]))
+    C = choose_C(p, base, x, lw.y[m], lw.groups[m], Cs, folds) if len(Cs) > 1 else float(Cs[0])
+    if progress:
+        progress("final C", len(pipelines) + 1, len(pipelines) + 1)
+    return Selection(chosen, out, C)
