@@ -1,7 +1,8 @@
 """Accuracy benchmark: intentd's searched pipeline vs baselines on EEGMMIDB executed runs.
 
 Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
-:func:`daemon.training.train_subject` (the grid search included, timed) and evaluated by
+:func:`daemon.training.train_selected` (pipeline selection by nested block CV included, timed;
+``--select grid``: :func:`daemon.training.train_subject`, the SVM grid search) and evaluated by
 streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
 covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
 windows, all 64 channels, every 8th window) and labelled on the cue span:
@@ -14,7 +15,7 @@ Every method is scored on run 11 on the cue span (windows whose newest sample is
 cue and the end of the task); intentd also reports its own span (the labelling it chose) and
 decision-level accuracy. Prints one JSON object per subject, then the means.
 
-Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4]``
+Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4] [--select grid]``
 """
 
 from __future__ import annotations
@@ -32,22 +33,31 @@ from daemon.config import parse_config
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import score, stream_full_speed
-from daemon.training import train_subject
+from daemon.training import train_selected, train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def one_subject(subject: int, data: Path) -> dict:
+def one_subject(subject: int, data: Path, select: str = "pipelines") -> dict:
     train = load_eegmmidb(subject, [3, 7], data)
     test = load_eegmmidb(subject, [11], data)[0]
     engine = parse_config({}, {}).engine
-    st = train_subject(train, engine, provenance={"dataset": "eegmmidb", "subject": subject, "runs": "3,7"})
+    prov = {"dataset": "eegmmidb", "subject": subject, "runs": "3,7"}
+    if select == "pipelines":
+        st = train_selected(train, engine, provenance=prov)
+    else:
+        st = train_subject(train, engine, provenance=prov)
     model = st.result.model
     samples, _ = stream_full_speed(model, test, chunk=16)
     lab = model.provenance["labelling"]
     own = score(samples, test, (lab["pre_s"], lab["post_s"]))
     cue = score(samples, test, (0.0, 0.0))
-    best = st.search.table()[0]
+    if select == "pipelines":
+        sel = model.provenance["selection"]
+        best = {"pipeline": sel["chosen"], "C": sel["C"],
+                "cv_accuracy": {r["name"]: r["cv_accuracy"] for r in sel["candidates"]}}
+    else:
+        best = st.search.table()[0]
     return {
         "subject": subject,
         "intentd": {
@@ -60,7 +70,8 @@ def one_subject(subject: int, data: Path) -> dict:
             "time_to_first_correct_s": own["time_to_first_correct_s"],
             "train_seconds": st.seconds,
             "chosen": best,
-            "n_support_vectors": int(model.params["support_vectors"].shape[0]),
+            "n_support_vectors": int(model.params["support_vectors"].shape[0]) if "support_vectors" in model.params
+            else None,
         },
         "baselines_cue_span": evaluate_baselines(train, [test]),
     }
@@ -70,12 +81,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
     p.add_argument("--subjects", default="1,2,3,4")
+    p.add_argument("--select", choices=("pipelines", "grid"), default="pipelines",
+                   help="intentd's training: pipeline selection (default) or the SVM grid search")
     args = p.parse_args(argv)
     rows = []
     with threadpool_limits(1):
         for s in (int(v) for v in args.subjects.split(",")):
             t0 = time.perf_counter()
-            row = one_subject(s, args.data_path)
+            row = one_subject(s, args.data_path, args.select)
             row["seconds_total"] = time.perf_counter() - t0
             print(json.dumps(row), flush=True)
             rows.append(row)

@@ -24,37 +24,18 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from daemon.classifier import fit_classifier, make_evaluator
 from daemon.config import parse_config
 from daemon.offline import candidates as cd
 from daemon.offline.baselines import cross_validate_baselines
 from daemon.offline.datasets import load_eegmmidb
-from daemon.training import training_reference
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 RESEARCH = cd.DEFAULT_PIPELINES + (
     cd.Pipeline("ts_5-15_svm", "sensorimotor", ((5.0, 15.0),), classifier="svm"),
     cd.Pipeline("ts_8-30_logreg_all64", "all", ((8.0, 30.0),)),
-    cd.Pipeline("fb5_svm", "sensorimotor", cd.FILTER_BANK, classifier="svm"),
-    cd.Pipeline("fb5_logreg_1-2-3s", "sensorimotor", cd.FILTER_BANK, windows=(160, 320, 480)),
     cd.Pipeline("ts_8-30_logreg_1-2-3s", "sensorimotor", ((8.0, 30.0),), windows=(160, 320, 480)),
 )
-
-
-def held_out(train, test, p: cd.Pipeline, base, stride: int) -> float:
-    """Accuracy on ``test`` (cue span) of ``p`` fitted on ``train``: reporting only."""
-    lw = cd.labelled_windows(train, p, base, stride)
-    m = lw.y >= 0
-    ref = training_reference(lw.covs[m])
-    x, y, g = cd.tangent_vectors(lw.covs[m], ref), lw.y[m], lw.groups[m]
-    C = cd.choose_C(p, base, x, y, g, cd.DEFAULT_CS, 4)
-    cfg = p.engine(base, C=C).classifier
-    trained = fit_classifier(cfg, x, y, g)
-    te = cd.labelled_windows(test, p, base, stride)
-    k = te.y >= 0
-    proba = make_evaluator(p.classifier, trained.params).predict_proba(cd.tangent_vectors(te.covs[k], ref))
-    return float(np.mean(np.argmax(proba, axis=1) == te.y[k]))
 
 
 def one_subject(subject: int, data: Path, pipelines, baselines: bool, stride: int) -> dict:
@@ -75,7 +56,7 @@ def one_subject(subject: int, data: Path, pipelines, baselines: bool, stride: in
         b = cross_validate_baselines(train, stride=stride)
         row["baselines_cv"] = {k: {"mean": float(np.mean(v)), "folds": v} for k, v in b.items()}
     test = load_eegmmidb(subject, [11], data)
-    row["run11_not_used_for_choice"] = {p.name: held_out(train, test, p, base, stride) for p in pipelines}
+    row["run11_not_used_for_choice"] = {p.name: cd.held_out_accuracy(train, test, p, base, stride) for p in pipelines}
     return row
 
 

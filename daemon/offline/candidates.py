@@ -218,3 +218,19 @@ def select_pipeline(recordings: Sequence, base: EngineConfig, pipelines: Sequenc
     if progress:
         progress("final C", len(pipelines) + 1, len(pipelines) + 1)
     return Selection(chosen, out, C)
+
+
+def held_out_accuracy(train: Sequence, test: Sequence, p: Pipeline, base: EngineConfig, stride: int = 16,
+                      Cs: Sequence[float] = DEFAULT_CS) -> float:
+    """Window-wise accuracy on ``test`` (cue span) of ``p`` fitted on ``train`` (C by block CV
+    on ``train``), through the live evaluator. For reports only: it chooses nothing."""
+    lw = labelled_windows(train, p, base, stride)
+    m = lw.y >= 0
+    ref = training_reference(lw.covs[m])
+    x, y, g = tangent_vectors(lw.covs[m], ref), lw.y[m], lw.groups[m]
+    C = choose_C(p, base, x, y, g, Cs, 4) if len(Cs) > 1 else float(Cs[0])
+    trained = fit_classifier(p.engine(base, C=C).classifier, x, y, g)
+    te = labelled_windows(test, p, base, stride)
+    k = te.y >= 0
+    proba = make_evaluator(p.classifier, trained.params).predict_proba(tangent_vectors(te.covs[k], ref))
+    return float(np.mean(np.argmax(proba, axis=1) == te.y[k]))

@@ -2,7 +2,8 @@
 
 Per subject: train runs (default 3, 7) vs test runs (default 11). Table I (window x band),
 Table II (features x derivative), Table III (classifiers), per-region subsets, baselines
-(TS+SVM MOABB grid, CSP+LDA, MDM) and the probability of the true class around the cue (Fig. 4)
+(TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of the training's pipeline selection (nested
+block CV inside the training runs, with each one's test accuracy) and the probability of the true class around the cue (Fig. 4)
 from a model streamed through the daemon's per-stream code. Progress on stderr.
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from daemon.config import load_config
-from daemon.offline import analyses
+from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import stream_full_speed
@@ -139,6 +140,20 @@ def html_of(markdown: str) -> str:
     return "\n".join(out + ["</body>"])
 
 
+def candidate_table(train, test, base, stride: int, bar) -> list[dict]:
+    """The training's pipeline selection (nested block CV on ``train`` only), then each
+    pipeline's accuracy on ``test`` (reported, never used to choose)."""
+    sel = candidates.select_pipeline(train, base, stride=stride, progress=lambda w, d, t: bar(f"candidates {w}", d, t))
+    return [{**row, "test_accuracy": candidates.held_out_accuracy(train, test, s.pipeline, base, stride)}
+            for row, s in zip(sel.table(), sel.scored, strict=True)]
+
+
+def candidate_markdown(results: list[dict]) -> str:
+    rows = [[f"S{r['subject']:03d}", c["name"], c["pipeline"], c["cv_accuracy"], c["cv_sem"], c["test_accuracy"],
+             "yes" if c["chosen"] else ""] for r in results for c in r["candidates"]]
+    return md_table(["subject", "candidate", "pipeline", "CV accuracy", "CV s.e.", "test accuracy", "chosen"], rows)
+
+
 def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     data = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
     train = load_eegmmidb(subject, parse_runs(args.train_runs), data)
@@ -154,6 +169,7 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     bar("baselines", 0, 1)
     res["baselines"] = evaluate_baselines(train, test, stride=k)
     bar("baselines", 1, 1)
+    res["candidates"] = candidate_table(train, test, base, k, bar)
     # Fig. 4: a model at the report's default setting, streamed like the daemon would.
     from daemon.offline.regions import select
 
@@ -219,6 +235,11 @@ def run(args: argparse.Namespace) -> int:
         "## Baselines (same windows, 8-30 Hz, all channels)",
         md_table(["method", "accuracy"], [[k, v] for k, v in base_acc.items()]),
         "![baselines](baselines.png)",
+        "## Candidates (what `intentd train` chooses)",
+        "Nested contiguous-block CV inside the training runs (outer: 4 blocks of trials; inner: C); "
+        "the first candidate (simplest first) within one standard error of the best CV mean is chosen. "
+        "The test-run accuracy is shown for comparison only: it takes no part in the choice.",
+        candidate_markdown(results),
         "## Fig. 4: probability of the true class around the cue",
         "Streamed through the daemon's per-stream code (StreamSession) at full speed.",
         "![Fig. 4](fig4_probability.png)",
@@ -227,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
     (out / "report.md").write_text(text)
     (out / "report.html").write_text(html_of(text))
     summary = {"subjects": subjects, "grid": {f"{w}x{b[0]:g}-{b[1]:g}": v for (w, b), v in grid.items()},
-               "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc}
+               "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc,
+               "candidates": {f"S{r['subject']:03d}": r["candidates"] for r in results}}
     (out / "report.json").write_text(json.dumps(summary, indent=2))
     eprint(f"wrote {out / 'report.md'} and {out / 'report.html'}")
     return 0

@@ -1,4 +1,9 @@
-"""``intentd train``: per-subject grid search (grouped CV) and model artifact + JSON report."""
+"""``intentd train``: per-subject model selection (grouped block CV) and model artifact + JSON report.
+
+``--select pipelines`` (default) chooses among whole pipelines (``daemon.offline.candidates``,
+filter bank included) by nested block CV; ``--select grid`` is the single-band SVM grid search
+(``daemon.offline.search``) with its options below.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ from daemon.config import load_config
 from daemon.model import save_model
 from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
 from daemon.offline.search import SearchSpace
-from daemon.training import train_subject
+from daemon.training import train_selected, train_subject
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -31,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_data_arguments(parser, default_runs="3,7")
     parser.add_argument("--out", required=True, metavar="MODEL", help="model artifact to write (.npz)")
     parser.add_argument("--report", metavar="JSON", help="search report (default MODEL.report.json)")
+    parser.add_argument("--select", choices=("pipelines", "grid"), default="pipelines",
+                        help="pipelines: nested block CV among whole pipelines (filter bank included); "
+                             "grid: the single-band SVM grid search (the options below)")
     d = SearchSpace()
     parser.add_argument("--channel-sets", default=",".join(d.channel_sets),
                         help="channel sets to search: all, sensorimotor, regions")
@@ -67,15 +75,18 @@ def run(args: argparse.Namespace) -> int:
     prov = {"dataset": args.dataset, "subject": recordings[0].subject, "source": describe(recordings),
             "runs": args.runs if args.dataset == "eegmmidb" else None}
     with threadpool_limits(1):
-        st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"))
+        if args.select == "pipelines":
+            st = train_selected(recordings, engine, None, prov, progress_bar("select"))
+        else:
+            st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"))
     model_id = save_model(st.result.model, args.out)
-    best = st.search.table()[0]
+    best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
     report = {
         "model": str(args.out), "model_id": model_id, "train_seconds": st.seconds,
         "best": best, "n_windows": int(len(st.result.windows.y)),
         "n_support_vectors": int(st.result.model.params.get("support_vectors", [[]]).shape[0])
         if "support_vectors" in st.result.model.params else None,
-        "grid": st.search.table(),
+        ("grid" if args.select == "grid" else "candidates"): st.search.table(),
     }
     out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")
     out.write_text(json.dumps(report, indent=2))

@@ -1,0 +1,86 @@
+"""Pipeline selection: nested block CV on the training recordings only, one-standard-error rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daemon.config import parse_config
+from daemon.engine import StreamEngine
+from daemon.offline import candidates as cd
+from daemon.offline.datasets import Event, Recording
+from daemon.training import train_selected
+
+FS = 160.0
+CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
+NARROW = cd.Pipeline("ts_20-40", "all", ((20.0, 40.0),))
+WIDE = cd.Pipeline("fb_2", "all", ((8.0, 12.0), (20.0, 40.0)))
+
+
+def synthetic_run(n_trials: int = 16, seed: int = 0) -> Recording:
+    """4 s trials after 4 s rest; a 10 Hz rhythm on C4 (left) or C3 (right), random order."""
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * FS), int(4 * FS)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
+    t = np.arange(total) / FS
+    sides = rng.permutation([0, 1] * (n_trials // 2))
+    events = []
+    for k, side in enumerate(sides):
+        a = rest + k * (trial + rest)
+        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+
+
+def scored(name: str, folds: tuple[float, ...]) -> cd.Scored:
+    return cd.Scored(cd.Pipeline(name, "all", ((8.0, 30.0),)), folds, (1.0,) * len(folds))
+
+
+def test_one_standard_error_rule_prefers_the_simpler_within_the_noise():
+    simple, rich = scored("simple", (0.70, 0.62, 0.75, 0.65)), scored("rich", (0.74, 0.62, 0.78, 0.70))
+    assert cd.choose([simple, rich]) is simple  # 0.68 vs 0.71 +- 0.034
+    far = scored("rich", (0.90, 0.88, 0.92, 0.90))
+    assert cd.choose([simple, far]) is far
+
+
+def test_pipeline_engine_runs_the_bank_and_validates_options():
+    base = parse_config({}, {}).engine
+    e = WIDE.engine(base, C=0.1)
+    assert e.branches == (((8.0, 12.0), 320), ((20.0, 40.0), 320))
+    assert e.classifier.kind == "logreg" and e.classifier.C == 0.1
+    assert NARROW.engine(base).branches == (((20.0, 40.0), 320),)
+    with pytest.raises(ValueError, match="channel set"):
+        cd.Pipeline("x", "everything", ((8.0, 30.0),))
+    with pytest.raises(ValueError, match="classifier"):
+        cd.Pipeline("x", "all", ((8.0, 30.0),), classifier="mdm")
+
+
+def test_selection_reads_only_the_training_recordings_and_finds_the_rhythm(monkeypatch):
+    """Every covariance the selection and the final fit compute comes from the recordings
+    passed in (the training runs): a held-out run cannot take part in any choice."""
+    train = [synthetic_run(seed=3), synthetic_run(seed=4)]
+    seen: set[str] = set()
+    real = cd.all_windows
+
+    def spy(recordings, engine, stride):
+        seen.update(r.source for r in recordings)
+        return real(recordings, engine, stride)
+
+    monkeypatch.setattr(cd, "all_windows", spy)
+    import daemon.offline.search as search
+    monkeypatch.setattr(search, "all_windows", spy)
+    st = train_selected(train, parse_config({}, {}).engine, pipelines=(NARROW, WIDE))
+    assert seen == {"synthetic:3", "synthetic:4"}
+    sel = st.search
+    names = [s.pipeline.name for s in sel.scored]
+    assert names == ["ts_20-40", "fb_2"]
+    assert sel.scored[0].mean < 0.75 < sel.scored[1].mean  # 20-40 Hz holds no class information
+    assert sel.chosen.pipeline is WIDE
+    model = st.result.model
+    assert model.engine.branches == WIDE.engine(parse_config({}, {}).engine).branches
+    assert model.provenance["selection"]["chosen"] == "fb_2"
+    test = synthetic_run(seed=5)
+    proba = StreamEngine(model, FS).process(test.data).proba
+    ok = np.isfinite(proba[:, 0])
+    assert ok.sum() > 0.9 * len(proba)
