@@ -8,6 +8,7 @@ recomputes, for every sample, the covariance of the whole window, pyriemann's
 Prints JSON (one row per channel count) with a breakdown of where the live path's time goes.
 
     python benchmarks/tick.py [--seconds 6] [--chunk 16] [--support-vectors 2000]
+    python benchmarks/tick.py --model s1.npz   # a real artifact on a 64-channel stream
 """
 
 from __future__ import annotations
@@ -124,6 +125,38 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int) -> dict:
     return row
 
 
+def bench_model(path: str, seconds: float, chunk: int, seed: int, stream_channels: int = 64) -> dict:
+    """Per-sample cost of a real artifact on a ``stream_channels``-channel synthetic stream: the
+    model's channels are picked from the stream (as the daemon's channel map does) and fed to
+    its StreamEngine chunk by chunk, exact and fast mode interleaved."""
+    from daemon.model import load_model
+
+    model = load_model(path)
+    n = model.n_channels
+    if n > stream_channels:
+        raise SystemExit(f"{path}: the model needs {n} channels, the stream has {stream_channels}")
+    cols = np.random.default_rng(seed).permutation(stream_channels)[:n]
+    warm = max(w for _, w in model.engine.branches) + 160
+    data = synthetic_eeg(stream_channels, seconds + warm / 160 + 1, seed + 1)
+    live, fast = StreamEngine(model, 160.0), StreamEngine(model, 160.0, fast=True)
+    for eng in (live, fast):
+        eng.process(data[:warm, cols])
+    live_t, fast_t = [], []
+    for pos in range(warm, len(data) - chunk, chunk):
+        for eng, out in ((live, live_t), (fast, fast_t)):
+            t0 = time.perf_counter()
+            eng.process(data[pos : pos + chunk][:, cols])
+            out.append((time.perf_counter() - t0) / chunk)
+    return {
+        "model": str(path), "stream_channels": stream_channels, "model_channels": n,
+        "branches": len(model.engine.branches), "classifier": model.classifier, "chunk": chunk,
+        "samples": len(live_t) * chunk,
+        "live_us_p50": pct(live_t, 50), "live_us_p99": pct(live_t, 99),
+        "fast_us_p50": pct(fast_t, 50), "fast_us_p99": pct(fast_t, 99),
+        "streams_per_core_live": 1e6 / (pct(live_t, 50) * 160),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="streamed seconds per channel count")
@@ -131,7 +164,13 @@ def main() -> None:
     ap.add_argument("--support-vectors", type=int, default=2000)
     ap.add_argument("--channels", type=int, nargs="+", default=[30, 64])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", metavar="PATH", help="time this model artifact on a 64-channel stream instead")
     args = ap.parse_args()
+    if args.model:
+        with threadpool_limits(1):
+            row = bench_model(args.model, args.seconds, args.chunk, args.seed)
+        print(json.dumps({"benchmark": "tick", "blas_threads": 1, "rows": [row]}, indent=2))
+        return
     with threadpool_limits(1):
         rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed) for n in args.channels]
     print(json.dumps({"benchmark": "tick", "blas_threads": 1, "rows": rows}, indent=2))
