@@ -14,7 +14,7 @@ from tests.tiny_model import lateralised_recording
 
 FS = 160.0
 CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
-GRID = ["--channel-sets", "all", "--windows", "320", "--bands", "8-30", "--shifts", "0.5",
+GRID = ["--select", "grid", "--channel-sets", "all", "--windows", "320", "--bands", "8-30", "--shifts", "0.5",
         "--C", "1", "--gammas", "0.3", "--folds", "3"]
 
 
@@ -41,6 +41,24 @@ def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFi
     assert summary["sample_accuracy"] > 0.9 and summary["decision_accuracy"] > 0.9
     assert summary["published"]["n_outputs"] == -(-synthetic(3).n_samples // 32)
     assert "stream [" in captured.err
+
+
+def test_train_selects_a_pipeline_and_evaluates(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    files = [save_npz(synthetic(s), tmp_path / f"run{s}.npz") for s in (1, 2, 3)]
+    model = tmp_path / "m.npz"
+    assert main(["train", "--dataset", "recording", "--file", str(files[0]), "--file", str(files[1]),
+                 "--out", str(model), "--pipeline-channels", "all"]) == 0
+    m = load_model(model)
+    report = json.loads(Path(str(model) + ".report.json").read_text())
+    names = [c["name"] for c in report["candidates"]]
+    assert names == ["ts_8-30_logreg", "ts_8-30_svm", "fb5_logreg"]
+    assert [c["name"] for c in report["candidates"] if c["chosen"]] == [report["best"]]
+    assert m.provenance["selection"]["chosen"] == report["best"] and m.channels == tuple(CHANNELS)
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(model), "--dataset", "recording", "--file", str(files[2]),
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["sample_accuracy"] > 0.9 and summary["decision_accuracy"] > 0.9
 
 
 def test_unknown_run_is_refused(tmp_path: Path) -> None:

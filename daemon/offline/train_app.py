@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
 from daemon.config import load_config
 from daemon.model import save_model
+from daemon.offline.candidates import DEFAULT_PIPELINES
 from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
 from daemon.offline.search import SearchSpace
 from daemon.training import train_selected, train_subject
@@ -39,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--select", choices=("pipelines", "grid"), default="pipelines",
                         help="pipelines: nested block CV among whole pipelines (filter bank included); "
                              "grid: the single-band SVM grid search (the options below)")
+    parser.add_argument("--pipeline-channels", default="sensorimotor",
+                        help="channel set of the candidate pipelines (--select pipelines): all, sensorimotor, regions")
     d = SearchSpace()
     parser.add_argument("--channel-sets", default=",".join(d.channel_sets),
                         help="channel sets to search: all, sensorimotor, regions")
@@ -76,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
             "runs": args.runs if args.dataset == "eegmmidb" else None}
     with threadpool_limits(1):
         if args.select == "pipelines":
-            st = train_selected(recordings, engine, None, prov, progress_bar("select"))
+            pipes = tuple(replace(p, channels=args.pipeline_channels) for p in DEFAULT_PIPELINES)
+            st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
             st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"))
     model_id = save_model(st.result.model, args.out)
