@@ -3,6 +3,8 @@ full `intentd report` on real EEGMMIDB."""
 
 from __future__ import annotations
 
+import json
+
 import subprocess
 import sys
 from pathlib import Path
@@ -87,6 +89,12 @@ def test_report_on_real_data(tmp_path: Path) -> None:
                  "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
         assert (out / name).stat().st_size > 0
     assert "S001 [" in proc.stderr  # progress bar
+    rows = json.loads((out / "report.json").read_text())["candidates"]["S001"]
+    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "fb5_logreg"]
+    assert sum(r["chosen"] for r in rows) == 1
+    assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
+    md = (out / "report.md").read_text()
+    assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
 
 
 def test_baselines_learn_the_rhythm(split) -> None:
