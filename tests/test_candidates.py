@@ -37,11 +37,14 @@ def scored(name: str, folds: tuple[float, ...]) -> cd.Scored:
     return cd.Scored(cd.Pipeline(name, "all", ((8.0, 30.0),)), folds, (1.0,) * len(folds))
 
 
-def test_one_standard_error_rule_prefers_the_simpler_within_the_noise():
-    simple, rich = scored("simple", (0.70, 0.62, 0.75, 0.65)), scored("rich", (0.74, 0.62, 0.78, 0.70))
-    assert cd.choose([simple, rich]) is simple  # 0.68 vs 0.71 +- 0.034
-    far = scored("rich", (0.90, 0.88, 0.92, 0.90))
-    assert cd.choose([simple, far]) is far
+def test_paired_one_standard_error_rule_prefers_the_simpler_within_the_noise():
+    simple = scored("simple", (0.70, 0.62, 0.75, 0.65))
+    noisy = scored("noisy", (0.80, 0.55, 0.85, 0.60))  # +0.02 on average, +-0.05 paired s.e.
+    steady = scored("steady", (0.73, 0.66, 0.77, 0.69))  # +0.03 on every fold but one
+    assert cd.choose([simple, noisy]) is simple
+    assert cd.choose([simple, steady]) is steady
+    assert cd.choose([simple, steady, noisy]) is steady  # compared with the current choice
+    assert cd.choose([simple, scored("worse", (0.6, 0.5, 0.6, 0.5))]) is simple
 
 
 def test_pipeline_engine_runs_the_bank_and_validates_options():

@@ -4,7 +4,6 @@ full `intentd report` on real EEGMMIDB."""
 from __future__ import annotations
 
 import json
-
 import subprocess
 import sys
 from pathlib import Path

@@ -14,9 +14,10 @@ reference is the Riemannian mean of the training windows only, and the classifie
 chosen by an inner grouped block CV on the same training side (nested: the held-out block
 never chooses anything). Every pipeline is scored on the cue span of the held-out trials.
 
-Selection (:func:`choose`): the one-standard-error rule. Pipelines are listed simplest first;
-the first whose mean CV accuracy is within one standard error (over outer folds) of the best
-mean wins, so a richer pipeline has to beat the simpler ones by more than the CV noise.
+Selection (:func:`choose`): a paired one-standard-error rule. Pipelines are listed simplest
+first; a richer one replaces the current choice only when its mean fold-wise gain over it is
+more than one standard error of those gains, so it has to beat the simpler one by more than
+the CV noise.
 """
 
 from __future__ import annotations
@@ -190,10 +191,27 @@ def cross_validate(recordings: Sequence, p: Pipeline, base: EngineConfig, folds:
     return Scored(p, tuple(scores), tuple(chosen))
 
 
+def paired_gain(richer: Scored, simpler: Scored) -> tuple[float, float]:
+    """Mean and standard error of the fold-wise accuracy differences (same outer folds)."""
+    d = np.asarray(richer.fold_scores) - np.asarray(simpler.fold_scores)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+
+
 def choose(scored: Sequence[Scored]) -> Scored:
-    """One-standard-error rule over ``scored`` (simplest first)."""
-    best = max(scored, key=lambda s: s.mean)
-    return next(s for s in scored if s.mean >= best.mean - best.sem)
+    """Paired one-standard-error rule over ``scored`` (simplest first).
+
+    Starting from the simplest, a richer candidate replaces the current choice only when its
+    mean fold-wise gain over it exceeds one standard error of those gains (both are scored on
+    the same outer folds, so the block-to-block variation common to both cancels).
+    """
+    current = scored[0]
+    for s in scored[1:]:
+        if len(s.fold_scores) != len(current.fold_scores):
+            raise ValueError("candidates must be scored on the same folds")
+        gain, se = paired_gain(s, current)
+        if gain - se > 0:
+            current = s
+    return current
 
 
 def select_pipeline(recordings: Sequence, base: EngineConfig, pipelines: Sequence[Pipeline] = DEFAULT_PIPELINES,
