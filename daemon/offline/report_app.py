@@ -237,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
         "![baselines](baselines.png)",
         "## Candidates (what `intentd train` chooses)",
         "Nested contiguous-block CV inside the training runs (outer: 4 blocks of trials; inner: C); "
-        "the first candidate (simplest first) within one standard error of the best CV mean is chosen. "
+        "from the simplest, a richer candidate is chosen only if its fold-wise gain exceeds one standard error. "
         "The test-run accuracy is shown for comparison only: it takes no part in the choice.",
         candidate_markdown(results),
         "## Fig. 4: probability of the true class around the cue",
