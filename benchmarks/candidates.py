@@ -34,7 +34,6 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 RESEARCH = cd.DEFAULT_PIPELINES + (
     cd.Pipeline("ts_5-15_svm", "sensorimotor", ((5.0, 15.0),), classifier="svm"),
     cd.Pipeline("ts_8-30_logreg_all64", "all", ((8.0, 30.0),)),
-    cd.Pipeline("ts_8-30_logreg_1-2-3s", "sensorimotor", ((8.0, 30.0),), windows=(160, 320, 480)),
 )
 
 

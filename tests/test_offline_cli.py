@@ -51,7 +51,7 @@ def test_train_selects_a_pipeline_and_evaluates(tmp_path: Path, capsys: pytest.C
     m = load_model(model)
     report = json.loads(Path(str(model) + ".report.json").read_text())
     names = [c["name"] for c in report["candidates"]]
-    assert names == ["ts_8-30_logreg", "ts_8-30_svm", "fb5_logreg"]
+    assert names == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
     assert [c["name"] for c in report["candidates"] if c["chosen"]] == [report["best"]]
     assert m.provenance["selection"]["chosen"] == report["best"] and m.channels == tuple(CHANNELS)
     capsys.readouterr()

@@ -89,7 +89,7 @@ def test_report_on_real_data(tmp_path: Path) -> None:
         assert (out / name).stat().st_size > 0
     assert "S001 [" in proc.stderr  # progress bar
     rows = json.loads((out / "report.json").read_text())["candidates"]["S001"]
-    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "fb5_logreg"]
+    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
     assert sum(r["chosen"] for r in rows) == 1
     assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
     md = (out / "report.md").read_text()

@@ -93,6 +93,7 @@ class Pipeline:
 DEFAULT_PIPELINES: tuple[Pipeline, ...] = (
     Pipeline("ts_8-30_logreg", "sensorimotor", ((8.0, 30.0),)),
     Pipeline("ts_8-30_svm", "sensorimotor", ((8.0, 30.0),), classifier="svm"),
+    Pipeline("ts_8-30_logreg_1-2-3s", "sensorimotor", ((8.0, 30.0),), windows=(160, 320, 480)),
     Pipeline("fb5_logreg", "sensorimotor", FILTER_BANK),
 )
 DEFAULT_CS: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0)
