@@ -1,8 +1,8 @@
 """Accuracy benchmark: intentd's searched pipeline vs baselines on EEGMMIDB executed runs.
 
 Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
-:func:`daemon.training.train_selected` (pipeline selection by nested block CV included, timed;
-``--select grid``: :func:`daemon.training.train_subject`, the SVM grid search) and evaluated by
+:func:`daemon.training.train_subject` (the grid search included, timed; ``--select pipelines``:
+:func:`daemon.training.train_selected`, pipeline selection by nested block CV) and evaluated by
 streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
 covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
 windows, all 64 channels, every 8th window) and labelled on the cue span:
@@ -15,7 +15,7 @@ Every method is scored on run 11 on the cue span (windows whose newest sample is
 cue and the end of the task); intentd also reports its own span (the labelling it chose) and
 decision-level accuracy. Prints one JSON object per subject, then the means.
 
-Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4] [--select grid]``
+Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4] [--select pipelines]``
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from daemon.training import train_selected, train_subject
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def one_subject(subject: int, data: Path, select: str = "pipelines") -> dict:
+def one_subject(subject: int, data: Path, select: str = "grid") -> dict:
     train = load_eegmmidb(subject, [3, 7], data)
     test = load_eegmmidb(subject, [11], data)[0]
     engine = parse_config({}, {}).engine
@@ -81,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
     p.add_argument("--subjects", default="1,2,3,4")
-    p.add_argument("--select", choices=("pipelines", "grid"), default="pipelines",
-                   help="intentd's training: pipeline selection (default) or the SVM grid search")
+    p.add_argument("--select", choices=("grid", "pipelines"), default="grid",
+                   help="intentd's training: the SVM grid search (default, `intentd train`'s) or pipeline selection")
     args = p.parse_args(argv)
     rows = []
     with threadpool_limits(1):

@@ -47,7 +47,7 @@ def test_train_selects_a_pipeline_and_evaluates(tmp_path: Path, capsys: pytest.C
     files = [save_npz(synthetic(s), tmp_path / f"run{s}.npz") for s in (1, 2, 3)]
     model = tmp_path / "m.npz"
     assert main(["train", "--dataset", "recording", "--file", str(files[0]), "--file", str(files[1]),
-                 "--out", str(model), "--pipeline-channels", "all"]) == 0
+                 "--out", str(model), "--select", "pipelines", "--pipeline-channels", "all"]) == 0
     m = load_model(model)
     report = json.loads(Path(str(model) + ".report.json").read_text())
     names = [c["name"] for c in report["candidates"]]

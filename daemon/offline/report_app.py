@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
         "## Baselines (same windows, 8-30 Hz, all channels)",
         md_table(["method", "accuracy"], [[k, v] for k, v in base_acc.items()]),
         "![baselines](baselines.png)",
-        "## Candidates (what `intentd train` chooses)",
+        "## Candidates (what `intentd train --select pipelines` chooses)",
         "Nested contiguous-block CV inside the training runs (outer: 4 blocks of trials; inner: C); "
         "from the simplest, a richer candidate is chosen only if its fold-wise gain exceeds one standard error. "
         "The test-run accuracy is shown for comparison only: it takes no part in the choice.",

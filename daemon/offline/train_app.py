@@ -1,8 +1,8 @@
 """``intentd train``: per-subject model selection (grouped block CV) and model artifact + JSON report.
 
-``--select pipelines`` (default) chooses among whole pipelines (``daemon.offline.candidates``,
-filter bank included) by nested block CV; ``--select grid`` is the single-band SVM grid search
-(``daemon.offline.search``) with its options below.
+``--select grid`` (default) is the single-band SVM grid search (``daemon.offline.search``) with
+its options below; ``--select pipelines`` chooses among whole pipelines
+(``daemon.offline.candidates``, window ensemble and filter bank included) by nested block CV.
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_data_arguments(parser, default_runs="3,7")
     parser.add_argument("--out", required=True, metavar="MODEL", help="model artifact to write (.npz)")
     parser.add_argument("--report", metavar="JSON", help="search report (default MODEL.report.json)")
-    parser.add_argument("--select", choices=("pipelines", "grid"), default="pipelines",
-                        help="pipelines: nested block CV among whole pipelines (filter bank included); "
-                             "grid: the single-band SVM grid search (the options below)")
+    parser.add_argument("--select", choices=("grid", "pipelines"), default="grid",
+                        help="grid: the single-band SVM grid search (the options below); pipelines: nested "
+                             "block CV among whole pipelines (window ensemble and filter bank included)")
     parser.add_argument("--pipeline-channels", default="sensorimotor",
                         help="channel set of the candidate pipelines (--select pipelines): all, sensorimotor, regions")
     d = SearchSpace()
