@@ -10,7 +10,7 @@ CV there) and scored on run 11 (cue span, every ``--stride``-th window, live eva
 Prints one JSON object per subject, then the means.
 
     python benchmarks/candidates.py [--data-path ../shared/data] [--subjects 1,2,3,4]
-        [--set default|research] [--no-baselines] [--stride 16]
+        [--set default|research] [--only NAME,...] [--no-baselines] [--stride 16]
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 RESEARCH = cd.DEFAULT_PIPELINES + (
     cd.Pipeline("ts_5-15_svm", "sensorimotor", ((5.0, 15.0),), classifier="svm"),
     cd.Pipeline("ts_8-30_logreg_all64", "all", ((8.0, 30.0),)),
+    cd.Pipeline("ts_8-30_svm_all64_noderiv", "all", ((8.0, 30.0),), classifier="svm", derivative=False),
+    cd.Pipeline("ts_8-30_logreg_all64_noderiv", "all", ((8.0, 30.0),), derivative=False),
 )
 
 
@@ -66,8 +68,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", choices=("default", "research"), default="default")
     ap.add_argument("--no-baselines", action="store_true", help="skip the standard pipelines' CV")
     ap.add_argument("--stride", type=int, default=16)
+    ap.add_argument("--only", metavar="NAMES", help="comma-separated pipeline names of the set to run")
     args = ap.parse_args(argv)
     pipelines = cd.DEFAULT_PIPELINES if args.set == "default" else RESEARCH
+    if args.only:
+        wanted = args.only.split(",")
+        unknown = sorted(set(wanted) - {p.name for p in pipelines})
+        if unknown:
+            ap.error(f"unknown pipelines {unknown}")
+        pipelines = tuple(p for p in pipelines if p.name in wanted)
     rows = []
     with threadpool_limits(1):
         for s in (int(v) for v in args.subjects.split(",")):
