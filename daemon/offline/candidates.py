@@ -34,7 +34,13 @@ from daemon.engine import features
 from daemon.features import TangentSpace
 from daemon.features.filterbank import TangentBank
 from daemon.offline.regions import CHANNEL_SETS, select
-from daemon.offline.search import all_windows, grouped_folds, split_windows, window_labels
+from daemon.offline.search import (
+    all_windows,
+    grouped_folds,
+    split_windows,
+    trial_blocks,
+    window_labels,
+)
 from daemon.training import training_reference
 
 Progress = Callable[[str, int, int], None]
@@ -155,10 +161,16 @@ def tangent_vectors(covs: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return x
 
 
+def calibration_groups(groups: np.ndarray, n_blocks: int = 4) -> np.ndarray:
+    """Blocks of consecutive trials for the SVM's Platt calibration folds, as the final fit
+    uses (:func:`daemon.training.calibration_blocks`): single-trial folds can invert the sigmoid."""
+    return trial_blocks(groups, n_blocks)
+
+
 def _accuracy(p: Pipeline, base: EngineConfig, C: float, x: np.ndarray, y: np.ndarray, g: np.ndarray,
               xe: np.ndarray, ye: np.ndarray) -> float:
     cfg = ClassifierConfig.model_validate({**base.classifier.model_dump(), "kind": p.classifier, "C": C})
-    trained = fit_classifier(cfg, x, y, g)
+    trained = fit_classifier(cfg, x, y, calibration_groups(g))
     proba = make_evaluator(p.classifier, trained.params).predict_proba(xe)
     return float(np.mean(np.argmax(proba, axis=1) == ye))
 
@@ -248,7 +260,7 @@ def held_out_accuracy(train: Sequence, test: Sequence, p: Pipeline, base: Engine
     ref = training_reference(lw.covs[m])
     x, y, g = tangent_vectors(lw.covs[m], ref), lw.y[m], lw.groups[m]
     C = choose_C(p, base, x, y, g, Cs, 4) if len(Cs) > 1 else float(Cs[0])
-    trained = fit_classifier(p.engine(base, C=C).classifier, x, y, g)
+    trained = fit_classifier(p.engine(base, C=C).classifier, x, y, calibration_groups(g))
     te = labelled_windows(test, p, base, stride)
     k = te.y >= 0
     proba = make_evaluator(p.classifier, trained.params).predict_proba(tangent_vectors(te.covs[k], ref))
