@@ -1,7 +1,8 @@
 """Accuracy benchmark: intentd's searched pipeline vs baselines on EEGMMIDB executed runs.
 
 Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
-:func:`daemon.training.train_subject` (the grid search included, timed) and evaluated by
+:func:`daemon.training.train_subject` (the grid search included, timed; ``--select pipelines``:
+:func:`daemon.training.train_selected`, pipeline selection by nested block CV) and evaluated by
 streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
 covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
 windows, all 64 channels, every 8th window) and labelled on the cue span:
@@ -17,7 +18,7 @@ directives in both modes (``outcomes_self_paced``, ``outcomes_cued``); ``--no-re
 today's binary model (study policy) instead of the two-stage model with a rest stage.
 Prints one JSON object per subject, then the means.
 
-Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4]``
+Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4] [--select pipelines]``
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import score, stream_run
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
-from daemon.training import train_subject
+from daemon.training import train_selected, train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -45,12 +46,15 @@ OUTCOME_KEYS = ("directive_accuracy", "directive_wrong_rate", "directive_none_ra
                 "false_directives_per_min", "itr_bits_per_min")
 
 
-def one_subject(subject: int, data: Path, rest: bool = True) -> dict:
+def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid") -> dict:
     train = load_eegmmidb(subject, [3, 7], data)
     test = load_eegmmidb(subject, [11], data)[0]
     engine = parse_config({}, {}).engine
-    st = train_subject(train, engine, provenance={"dataset": "eegmmidb", "subject": subject, "runs": "3,7"},
-                       rest=rest)
+    prov = {"dataset": "eegmmidb", "subject": subject, "runs": "3,7"}
+    if select == "pipelines":
+        st = train_selected(train, engine, provenance=prov)
+    else:
+        st = train_subject(train, engine, provenance=prov, rest=rest)
     model = st.result.model
     run = stream_run(model, test, chunk=16)
     samples = run.samples
@@ -62,7 +66,12 @@ def one_subject(subject: int, data: Path, rest: bool = True) -> dict:
     lab = model.provenance["labelling"]
     own = score(samples, test, (lab["pre_s"], lab["post_s"]))
     cue = score(samples, test, (0.0, 0.0))
-    best = st.search.table()[0]
+    if select == "pipelines":
+        sel = model.provenance["selection"]
+        best = {"pipeline": sel["chosen"], "C": sel["C"],
+                "cv_accuracy": {r["name"]: r["cv_accuracy"] for r in sel["candidates"]}}
+    else:
+        best = st.search.table()[0]
     return {
         "subject": subject,
         "intentd": {
@@ -75,7 +84,8 @@ def one_subject(subject: int, data: Path, rest: bool = True) -> dict:
             "time_to_first_correct_s": own["time_to_first_correct_s"],
             "train_seconds": st.seconds,
             "chosen": best,
-            "n_support_vectors": int(model.params["support_vectors"].shape[0]),
+            "n_support_vectors": int(model.params["support_vectors"].shape[0]) if "support_vectors" in model.params
+            else None,
             "policy": run.policy.value,
             "decision_levels": model.engine.decision.model_dump(
                 include={"tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s"}),
@@ -90,12 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
     p.add_argument("--subjects", default="1,2,3,4")
     p.add_argument("--no-rest", action="store_true", help="train binary models (no rest stage): today's pipeline")
+    p.add_argument("--select", choices=("grid", "pipelines"), default="grid",
+                   help="intentd's training: the SVM grid search (default, `intentd train`'s) or pipeline selection")
     args = p.parse_args(argv)
     rows = []
     with threadpool_limits(1):
         for s in (int(v) for v in args.subjects.split(",")):
             t0 = time.perf_counter()
-            row = one_subject(s, args.data_path, rest=not args.no_rest)
+            row = one_subject(s, args.data_path, rest=not args.no_rest, select=args.select)
             row["seconds_total"] = time.perf_counter() - t0
             print(json.dumps(row), flush=True)
             rows.append(row)

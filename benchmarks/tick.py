@@ -195,6 +195,36 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
     return row
 
 
+def bench_model(path: str, seconds: float, chunk: int, seed: int, stream_channels: int = 64) -> dict:
+    """Per-sample cost of a real artifact on a ``stream_channels``-channel synthetic stream: the
+    model's channels are picked from the stream (as the daemon's channel map does) and fed to
+    its StreamEngine chunk by chunk, exact and fast mode interleaved."""
+    model = load_model(path)
+    n = model.n_channels
+    if n > stream_channels:
+        raise SystemExit(f"{path}: the model needs {n} channels, the stream has {stream_channels}")
+    cols = np.random.default_rng(seed).permutation(stream_channels)[:n]
+    warm = max(w for _, w in model.engine.branches) + 160
+    data = synthetic_eeg(stream_channels, seconds + warm / 160 + 1, seed + 1)
+    live, fast = StreamEngine(model, 160.0), StreamEngine(model, 160.0, fast=True)
+    for eng in (live, fast):
+        eng.process(data[:warm, cols])
+    live_t, fast_t = [], []
+    for pos in range(warm, len(data) - chunk, chunk):
+        for eng, out in ((live, live_t), (fast, fast_t)):
+            t0 = time.perf_counter()
+            eng.process(data[pos : pos + chunk][:, cols])
+            out.append((time.perf_counter() - t0) / chunk)
+    return {
+        "model": str(path), "stream_channels": stream_channels, "model_channels": n,
+        "branches": len(model.engine.branches), "classifier": model.classifier, "chunk": chunk,
+        "samples": len(live_t) * chunk,
+        "live_us_p50": pct(live_t, 50), "live_us_p99": pct(live_t, 99),
+        "fast_us_p50": pct(fast_t, 50), "fast_us_p99": pct(fast_t, 99),
+        "streams_per_core_live": 1e6 / (pct(live_t, 50) * 160),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="streamed seconds per channel count")
@@ -206,6 +236,13 @@ def main() -> None:
                     help="fast mode's features.eig_refresh_every (default: the model's; > 1 = incremental projection)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.model and len(load_model(args.model).engine.branches) > 1:
+        # A filter-bank artifact: its stages and the pyriemann baseline are per branch, so only the
+        # live and fast paths are timed, on its channels picked from a 64-channel stream.
+        with threadpool_limits(1):
+            row = bench_model(args.model, args.seconds, args.chunk, args.seed)
+        print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": [row]}, indent=2))
+        return
     with threadpool_limits(1):
         if args.model:
             rows = [bench(0, 0, args.seconds, args.chunk, args.seed, args.model, args.eig_refresh_every)]

@@ -26,6 +26,7 @@ from daemon.classifier.staged import rest_targets
 from daemon.config.engine import EngineConfig
 from daemon.engine import batch_covariances, features
 from daemon.features import TangentSpace
+from daemon.features.filterbank import TangentBank
 from daemon.model import Model, RestStage, with_id
 
 
@@ -42,7 +43,7 @@ class LabelledData:
 
 @dataclass
 class WindowSet:
-    covs: np.ndarray  # (K, n, n) regularised
+    covs: np.ndarray  # (K, n, n) regularised, or (K, n_branches, n, n) for a filter bank
     y: np.ndarray  # (K,)
     groups: np.ndarray  # (K,) trial ids, unique across recordings
 
@@ -70,8 +71,9 @@ def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int 
         gs.append(tri[keep] + offset)
         offset += int(item.trials.max(initial=-1)) + 1
     n = len(items[0].channels)
+    stack = (len(engine.branches),) if len(engine.branches) > 1 else ()
     return WindowSet(
-        np.concatenate(covs) if covs else np.zeros((0, n, n)),
+        np.concatenate(covs) if covs else np.zeros((0, *stack, n, n)),
         np.concatenate(ys) if ys else np.zeros(0, np.int64),
         np.concatenate(gs) if gs else np.zeros(0, np.int64),
     )
@@ -85,6 +87,14 @@ def library_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[pkg] = "unknown"
     return out
+
+
+def training_reference(covs: np.ndarray) -> np.ndarray:
+    """Riemannian mean of the training covariances; per branch for filter-bank stacks
+    (K, n_branches, n, n) -> (n_branches, n, n)."""
+    if covs.ndim == 4:
+        return np.stack([mean_riemann(covs[:, k]) for k in range(covs.shape[1])])
+    return mean_riemann(covs)
 
 
 def fit_windows(
@@ -101,8 +111,8 @@ def fit_windows(
     with_rest = 2 in classes
     if with_rest and engine.classifier.kind == "mdm":
         raise ValueError("a rest stage needs a tangent-space classifier (not mdm)")
-    reference = mean_riemann(ws.covs)
-    tangent = TangentSpace(reference)
+    reference = training_reference(ws.covs)
+    tangent = TangentBank(reference) if ws.covs.ndim == 4 else TangentSpace(reference)
     x, valid = features(ws.covs, engine.features.kind, tangent)
     if not valid.all():
         raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
@@ -242,3 +252,48 @@ def train_subject(
         items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]
         result = fit_model(items, engine, prov)
     return SubjectTraining(result, found, time.perf_counter() - t0)
+
+
+def train_selected(
+    recordings: Sequence, base: EngineConfig, pipelines=None, provenance: dict | None = None, progress=None
+) -> SubjectTraining:
+    """Choose a whole pipeline by nested block CV, then fit it on all ``recordings``.
+
+    See :func:`daemon.offline.candidates.select_pipeline`. The model is trained on the cue
+    span (no label shift) with the C chosen by block CV on all training trials.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training runs of one subject with left/right cue events.
+    base : EngineConfig
+        Settings that the pipelines do not set (order, regularisation, decision stage).
+    pipelines : sequence of Pipeline, optional
+        Candidates, simplest first (default ``candidates.DEFAULT_PIPELINES``).
+    provenance : dict, optional
+    progress : callable, optional
+        ``progress(what, done, total)``.
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from daemon.offline import candidates
+    from daemon.offline.regions import CHANNEL_SETS, select
+
+    t0 = time.perf_counter()
+    with threadpool_limits(1):
+        sel = candidates.select_pipeline(recordings, base, pipelines or candidates.DEFAULT_PIPELINES,
+                                         progress=progress)
+        p = sel.chosen.pipeline
+        engine = p.engine(base, C=sel.C)
+        recs = [select(r, CHANNEL_SETS[p.channels]) for r in recordings]
+        items = [calibration_blocks(labelled_from_cues(r)) for r in recs]
+        prov = {
+            "labelling": {"source": "cue", "pre_s": 0.0, "post_s": 0.0},
+            "channel_set": p.channels,
+            "selection": {"chosen": p.name, "pipeline": p.describe(), "C": sel.C, "candidates": sel.table()},
+            **(provenance or {}),
+        }
+        result = fit_model(items, engine, prov)
+    return SubjectTraining(result, sel, time.perf_counter() - t0)

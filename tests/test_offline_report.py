@@ -93,6 +93,12 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     assert len(curve) == 7 and all(0 <= q["directive_accuracy"] <= 1 for q in curve)
     # a higher commit level never makes more false directives in this sweep's lowest vs highest level
     assert curve[-1]["false_directives_per_min"] <= curve[0]["false_directives_per_min"]
+    rows = json.loads((out / "report.json").read_text())["candidates"]["S001"]
+    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
+    assert sum(r["chosen"] for r in rows) == 1
+    assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
+    md = (out / "report.md").read_text()
+    assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
 
 
 def test_baselines_learn_the_rhythm(split) -> None:
