@@ -1,8 +1,8 @@
 """Accuracy benchmark: intentd's searched pipeline vs baselines on EEGMMIDB executed runs.
 
 Per subject (1-4): train on runs 3 + 7, test on run 11. intentd is trained with
-:func:`daemon.training.train_subject` (the grid search included, timed; ``--select pipelines``:
-:func:`daemon.training.train_selected`, pipeline selection by nested block CV) and evaluated by
+:func:`daemon.offline.training.train_subject` (the grid search included, timed; ``--select pipelines``:
+:func:`daemon.offline.training.train_selected`, pipeline selection by nested block CV) and evaluated by
 streaming run 11 chunk by chunk through the daemon's StreamSession. Baselines are fitted on
 covariances of the same runs computed by the engine's batch path (8-30 Hz, no derivative, 2 s
 windows, all 64 channels, every 8th window) and labelled on the cue span:
@@ -33,11 +33,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from daemon.config import parse_config
+from daemon.datasets import load_eegmmidb
 from daemon.offline.baselines import evaluate_baselines
-from daemon.offline.datasets import load_eegmmidb
 from daemon.offline.evaluation import score, stream_run
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
-from daemon.training import train_selected, train_subject
+from daemon.offline.training import train_selected, train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

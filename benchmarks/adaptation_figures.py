@@ -16,7 +16,7 @@ Prints JSON; one thread throughout. Model: subject 1, run 3, default engine (64 
 - ``flag_rates``: per subject, a model of runs 3+7 (same settings), the online potato with its
   defaults over every window of the un-injected runs 11 and 12 (fraction flagged after
   calibration), and over the same runs with blinks, EMG bursts and pops injected
-  (``daemon.adaptation.inject``, seed = subject): the fraction of artifact windows (in-band
+  (``daemon.offline.inject``, seed = subject): the fraction of artifact windows (in-band
   SNR >= 1) flagged.
 """
 
@@ -37,7 +37,7 @@ FREQS_HZ = (2.0, 5.0, 10.0, 20.0, 25.0, 60.0)
 
 
 def dsp_gain(engine) -> dict[str, float]:
-    from daemon.engine import make_chain
+    from daemon.core.engine import make_chain
 
     fs, gains = engine.dsp.sfreq, {}
     t = np.arange(int(20 * fs)) / fs
@@ -50,7 +50,7 @@ def dsp_gain(engine) -> dict[str, float]:
 
 def potato_cost(model, data: np.ndarray, sfreq: float) -> dict[str, float]:
     from daemon.config.adaptation import ArtifactConfig
-    from daemon.engine import StreamEngine
+    from daemon.core.engine import StreamEngine
 
     def once(enabled: bool) -> float:
         eng = StreamEngine(model, sfreq, artifact=ArtifactConfig(enabled=enabled))
@@ -71,7 +71,7 @@ def potato_cost(model, data: np.ndarray, sfreq: float) -> dict[str, float]:
 def log_distance(model, data: np.ndarray, sfreq: float) -> dict[str, float]:
     from pyriemann.geometry.distance import distance_riemann
 
-    from daemon.engine import batch_covariances
+    from daemon.core.engine import batch_covariances
 
     covs, _ = batch_covariances(data, sfreq, model.engine, stride=16)
     logd = np.log(distance_riemann(covs, model.reference[None]))
@@ -79,12 +79,12 @@ def log_distance(model, data: np.ndarray, sfreq: float) -> dict[str, float]:
 
 
 def flag_rates(subject: int, data_path: str) -> dict:
-    from daemon.adaptation import OnlinePotato
-    from daemon.adaptation.inject import inband_snr, inject
     from daemon.config.adaptation import ArtifactConfig
-    from daemon.engine import batch_covariances
-    from daemon.offline.datasets import load_eegmmidb
-    from daemon.training import fit_model, labelled_from_cues
+    from daemon.core.adaptation import OnlinePotato
+    from daemon.core.engine import batch_covariances
+    from daemon.datasets import load_eegmmidb
+    from daemon.offline.inject import inband_snr, inject
+    from daemon.offline.training import fit_model, labelled_from_cues
 
     model = fit_model([labelled_from_cues(load_eegmmidb(subject, [r], data_path)[0]) for r in (3, 7)],
                       default_engine()).model
@@ -123,9 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
-    from daemon.offline.datasets import load_eegmmidb
+    from daemon.datasets import load_eegmmidb
     from daemon.offline.labelling import cue_labels
-    from daemon.training import LabelledData, fit_model
+    from daemon.offline.training import LabelledData, fit_model
 
     with threadpool_limits(1):
         engine = default_engine()

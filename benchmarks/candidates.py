@@ -25,9 +25,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from daemon.config import parse_config
+from daemon.datasets import load_eegmmidb
 from daemon.offline import candidates as cd
 from daemon.offline.baselines import cross_validate_baselines
-from daemon.offline.datasets import load_eegmmidb
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

@@ -33,9 +33,9 @@ import yaml
 
 from daemon.bus import open_session
 from daemon.config import BusConfig, parse_config
-from daemon.engine import StreamEngine, regularized
-from daemon.features import TangentSpace, window_covariance
-from daemon.model import Model, load_model, save_model
+from daemon.core.engine import StreamEngine, regularized
+from daemon.core.features import TangentSpace, window_covariance
+from daemon.core.model import Model, load_model, save_model
 from daemon.wire import encode_chunk
 
 CHUNK = 16
@@ -50,7 +50,7 @@ class BaselineEngine(StreamEngine):
     the classifier on a batch of one. Same DSP and decision stage, same outputs."""
 
     def process(self, x, t0=None):  # noqa: ARG002 - same signature as the live engine
-        from daemon.engine import ChunkResult
+        from daemon.core.engine import ChunkResult
 
         x = np.asarray(x, dtype=np.float64)
         y = self.chain.process(x)
@@ -74,9 +74,9 @@ class BaselineEngine(StreamEngine):
 
 def make_model(path: Path, stride: int = 4) -> Model:
     """A 64-channel model: subject 1 of EEGMMIDB when present (realistic support vectors)."""
-    from daemon.offline.datasets import load_eegmmidb
+    from daemon.datasets import load_eegmmidb
     from daemon.offline.labelling import cue_labels
-    from daemon.training import LabelledData, fit_model
+    from daemon.offline.training import LabelledData, fit_model
 
     engine = parse_config({"engine": {"features": {"train_stride": stride}}}, {}).engine
     if (SHARED / "MNE-eegbci-data").is_dir():

@@ -11,7 +11,7 @@ chunks, the daemon's path), for each protocol and each of four settings (``off``
 - ``shift``: train executed 3+7, test imagined run 12 (``exec_to_imag``), and the reverse,
   train imagined 4+8, test executed run 11 (``imag_to_exec``);
 - ``artifacts``: the ``within`` test run with blinks, EMG bursts and electrode pops injected
-  at known times (``daemon.adaptation.inject``; seed = subject).
+  at known times (``daemon.offline.inject``; seed = subject).
 
 Decision accuracy is ``intentd evaluate``'s (``daemon.offline.evaluation.trial_verdicts``):
 per left/right trial, the majority of the engine's non-``none`` decisions emitted while the
@@ -19,7 +19,7 @@ trial's cue is on (onset to end, a tie going to the last) vs the trial's label; 
 any decision counts as wrong, and the fraction of such trials is reported as ``abstain``.
 Training (per subject, on the training runs only):
 
-- ``search`` (default): the model ``intentd train`` ships, ``daemon.training.train_subject``
+- ``search`` (default): the model ``intentd train`` ships, ``daemon.offline.training.train_subject``
   (issue-5 grid search over channel set x window x band x label shift x C x gamma with
   trial-block CV, then the final fit); the test run is cut to the model's channels;
 - ``fixed``: one pipeline for every subject, ``fit_model`` on cue labels (cue onset to end)
@@ -63,7 +63,7 @@ def trial_outcomes(decisions, rec) -> tuple[list[int], int]:
 
 def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
     from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
-    from daemon.engine import StreamEngine
+    from daemon.core.engine import StreamEngine
 
     art = ArtifactConfig(enabled=setting in ("potato", "both"))
     ada = AdaptationConfig(enabled=setting in ("recentering", "both"))
@@ -101,10 +101,15 @@ def subject_report(args: tuple[int, str, str, float]) -> dict:
     subject, data_path, pipeline, every_s = args
     from threadpoolctl import threadpool_limits
 
-    from daemon.adaptation.inject import inject
     from daemon.config import parse_config
-    from daemon.offline.datasets import load_eegmmidb
-    from daemon.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
+    from daemon.datasets import load_eegmmidb
+    from daemon.offline.inject import inject
+    from daemon.offline.training import (
+        calibration_blocks,
+        fit_model,
+        labelled_from_cues,
+        train_subject,
+    )
 
     t0 = time.perf_counter()
     engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine

@@ -170,8 +170,8 @@ def synthetic_model(path: Path) -> Path:
     """A 64-channel SVM on synthetic EEG (24 trials, stride 32: ~100 support vectors)."""
     from benchmarks.tick import synthetic_eeg
     from daemon.config import parse_config
-    from daemon.model import save_model
-    from daemon.training import LabelledData, fit_model
+    from daemon.core.model import save_model
+    from daemon.offline.training import LabelledData, fit_model
 
     engine = parse_config({"engine": {"features": {"train_stride": 32}}}, {}).engine
     rng = np.random.default_rng(0)
@@ -200,7 +200,7 @@ def main() -> int:
     os.dup2(2, 1)
     if args.warmup is None:
         args.warmup = min(60.0, max(5.0, 0.1 * args.seconds))
-    from daemon.model import load_model
+    from daemon.core.model import load_model
 
     port = free_port()
     procs: list[subprocess.Popen] = []

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from daemon.config import ConfigError, RobotConfig, load_config
-from daemon.model import ArtifactError, load_model
-from daemon.model.artifact import _content_id, _sha
+from daemon.core.model import ArtifactError, load_model
+from daemon.core.model.artifact import _content_id, _sha
 from daemon.wire import (
     Decision,
     Directive,
@@ -254,13 +254,13 @@ def good_model_arrays() -> dict[str, np.ndarray]:
     global _GOOD_MODEL
     if _GOOD_MODEL is None:
         from daemon.config import parse_config
-        from daemon.model import Model, save_model
+        from daemon.core.model import Model, save_model
 
         engine = parse_config({"engine": {"classifier": {"kind": "logreg"}}}, {}).engine
         m = Model(("C3", "CZ", "C4"), engine, np.eye(3) * 2.0, "logreg",
                   {"coef": np.linspace(-1, 1, 6), "intercept": np.array([0.1]), "scale": np.array([1.0, -0.5])})
         p = TMP / f"intentd-fuzz-good-{os.getpid()}.npz"
-        from daemon.classifier import PARAM_SCHEMA
+        from daemon.core.classifier import PARAM_SCHEMA
 
         m = Model(m.channels, m.engine, m.reference, m.classifier,
                   {k: (np.ones(6) if nd == 1 else np.ones((6, 1))) if k not in m.params else m.params[k]
@@ -321,7 +321,7 @@ def _model_path(data: bytes) -> Path:
 
 
 def model_file_target(data: bytes) -> str:
-    """``daemon.model.load_model`` itself: ArtifactError is the only specified refusal."""
+    """``daemon.core.model.load_model`` itself: ArtifactError is the only specified refusal."""
     try:
         load_model(_model_path(data))
     except ArtifactError:

@@ -8,9 +8,9 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 
 from daemon.config import EngineConfig, parse_config
-from daemon.offline.datasets import Recording, load_eegmmidb
+from daemon.datasets import Recording, load_eegmmidb
 from daemon.offline.labelling import cue_labels
-from daemon.training import LabelledData, TrainResult, fit_model
+from daemon.offline.training import LabelledData, TrainResult, fit_model
 
 
 def labelled(rec: Recording) -> LabelledData:

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from daemon.engine import StreamEngine
-from daemon.model import Model, load_model, save_model
+from daemon.core.engine import StreamEngine
+from daemon.core.model import Model, load_model, save_model
 
 DATA = Path(__file__).resolve().parent / "data"
 MODEL, OUTPUTS = DATA / "plain_engine_model.npz", DATA / "plain_engine_outputs.npz"

@@ -11,16 +11,16 @@ from pyriemann.geometry.distance import distance_riemann
 from pyriemann.geometry.mean import mean_riemann
 from threadpoolctl import threadpool_limits
 
-from daemon.adaptation import OnlinePotato, Recentering
-from daemon.adaptation.inject import inband_snr, inject
-from daemon.adaptation.potato import field_indices
 from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import EngineConfig
-from daemon.engine import (
+from daemon.core.adaptation import OnlinePotato, Recentering
+from daemon.core.adaptation.potato import field_indices
+from daemon.core.engine import (
     StreamEngine,
     batch_covariances,
 )
-from daemon.model import with_id
+from daemon.core.model import with_id
+from daemon.offline.inject import inband_snr, inject
 from tests import plain_engine_record
 from tests.engine_fixtures import recording, trained
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from daemon.config import parse_config
-from daemon.model import ArtifactError, Model, load_model, save_model, with_id
-from daemon.model.artifact import _sha
+from daemon.core.model import ArtifactError, Model, load_model, save_model, with_id
+from daemon.core.model.artifact import _sha
 
 
 def small_model(kind="logreg", n=4) -> Model:
@@ -87,7 +87,7 @@ def test_corrupt_variants_are_refused_with_the_fault_named(tmp_path):
 
 
 def test_semantic_validation_catches_forged_but_consistent_files(tmp_path):
-    from daemon.model.artifact import _arrays_of, _content_id, _meta_of
+    from daemon.core.model.artifact import _arrays_of, _content_id, _meta_of
 
     m = small_model("svm")
     bad = Model(m.channels, m.engine, m.reference, "svm",

@@ -16,8 +16,8 @@ import pytest
 
 from adapters.sources.publisher import StreamPublisher
 from adapters.sources.replay import recording_stream_info, replay
+from daemon.datasets import DataNotFoundError, InvalidRequestError, load_eegmmidb
 from daemon.offline.bids import export_bids, load_bids
-from daemon.offline.datasets import DataNotFoundError, InvalidRequestError, load_eegmmidb
 from daemon.offline.recorder import Recorder, load_recording
 from tests.test_sources_replay import client, wait_matching
 
@@ -113,7 +113,7 @@ def test_record_bids_then_train_on_it_from_the_command_line(endpoint: str, tmp_p
     from tests.tiny_model import lateralised_recording
 
     rec = lateralised_recording(3, ["C3", "CZ", "C4", "FC3", "FC4", "CP3", "CP4", "PZ"], n_trials=12)
-    cli = [sys.executable, "-m", "daemon.cli"]
+    cli = [sys.executable, "-m", "daemon.apps.cli"]
     bids = ["--bids", str(tmp_path / "bids"), "--subject", "X1", "--task", "lr", "--line-freq", "50"]
     recorder = subprocess.Popen(cli + ["record", "--stream", "bids", "--out", str(tmp_path / "rec"), "--mode", "client",
                                        "--connect", endpoint, *bids], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -139,7 +139,7 @@ def test_record_bids_then_train_on_it_from_the_command_line(endpoint: str, tmp_p
             recorder.communicate()
     assert recorder.returncode == 0, err
     assert "sub-X1_task-lr_eeg.vhdr" in out and f"({rec.n_samples} samples, 12 events)" in out
-    from daemon.cli import main
+    from daemon.apps.cli import main
 
     assert main(["export-bids", str(tmp_path / "rec"), *bids]) == 2
     err = capsys.readouterr().err

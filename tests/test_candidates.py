@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from daemon.config import parse_config
-from daemon.engine import StreamEngine
+from daemon.core.engine import StreamEngine
+from daemon.datasets import Event, Recording
 from daemon.offline import candidates as cd
-from daemon.offline.datasets import Event, Recording
-from daemon.training import train_selected
+from daemon.offline.training import train_selected
 
 FS = 160.0
 CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]

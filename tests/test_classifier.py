@@ -2,12 +2,12 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from daemon.classifier import fit_classifier, make_evaluator
 from daemon.config import ClassifierConfig, parse_config
-from daemon.engine import StreamEngine, batch_covariances, features
-from daemon.features import TangentSpace
+from daemon.core.classifier import fit_classifier, make_evaluator
+from daemon.core.engine import StreamEngine, batch_covariances, features
+from daemon.core.features import TangentSpace
 from daemon.offline.regions import CHANNEL_SETS, resolve
-from daemon.training import LabelledData, fit_model, windows_of
+from daemon.offline.training import LabelledData, fit_model, windows_of
 from tests.engine_fixtures import labelled, recording, trained
 
 

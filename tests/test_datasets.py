@@ -1,4 +1,4 @@
-"""daemon.offline.datasets on the real EEGMMIDB files in ../shared/data (skipped when absent)."""
+"""daemon.datasets on the real EEGMMIDB files in ../shared/data (skipped when absent)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daemon.offline.datasets import (
+from daemon.datasets import (
     DataNotFoundError,
     DatasetError,
     Event,

@@ -1,6 +1,6 @@
 import numpy as np
 
-from daemon.decision import DecisionStage
+from daemon.core.decision import DecisionStage
 
 
 def test_threshold_queue_majority():

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.engine import StreamEngine
-from daemon.model import load_model
+from daemon.core.engine import StreamEngine
+from daemon.core.model import load_model
 from tests.tiny_model import synthetic
 
 DATA = Path(__file__).parent / "data"

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from daemon.config.engine import DecisionConfig
-from daemon.decision import DecisionPolicy, EvidencePolicy, Reason, Side, cue_kind
-from daemon.engine import StreamEngine
+from daemon.core.decision import DecisionPolicy, EvidencePolicy, Reason, Side, cue_kind
+from daemon.core.engine import StreamEngine
 from tests.tiny_model import synthetic, tiny_model
 
 FS = 160.0

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.signal import sosfilt
 
-from daemon.dsp import (
+from daemon.core.dsp import (
     SignalChain,
     StreamingBandpass,
     StreamingDerivative,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from daemon.engine import StreamEngine
+from daemon.core.engine import StreamEngine
 from tests.engine_fixtures import recording, trained
 
 
@@ -30,7 +30,7 @@ def test_engine_abstains_on_nan_flat_and_refills_after(shared_data):
 @pytest.mark.realdata
 def test_engine_resamples_250hz_stream(shared_data):
     """A 250 Hz stream gives 160 predictions per second."""
-    from daemon.dsp import StreamingResampler
+    from daemon.core.dsp import StreamingResampler
 
     res = trained(shared_data, "svm")
     rec = recording(shared_data, 1, 7)

@@ -6,8 +6,8 @@ from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
 from threadpoolctl import threadpool_limits
 
 from daemon.config import parse_config
-from daemon.engine import batch_covariances, degenerate, features, make_chain
-from daemon.features import (
+from daemon.core.engine import batch_covariances, degenerate, features, make_chain
+from daemon.core.features import (
     SlidingCovariance,
     TangentSpace,
     regularize,

@@ -11,12 +11,12 @@ from threadpoolctl import threadpool_limits
 
 from daemon.config import ConfigError, parse_config
 from daemon.config.adaptation import AdaptationConfig
-from daemon.dsp import SignalChain
-from daemon.engine import StreamEngine, batch_covariances, degenerate, features
-from daemon.features import regularize
-from daemon.model import ArtifactError, Model, load_model, save_model, with_id
+from daemon.core.dsp import SignalChain
+from daemon.core.engine import StreamEngine, batch_covariances, degenerate, features
+from daemon.core.features import regularize
+from daemon.core.model import ArtifactError, Model, load_model, save_model, with_id
 from daemon.offline.regions import CHANNEL_SETS, select
-from daemon.training import LabelledData, fit_model
+from daemon.offline.training import LabelledData, fit_model
 from tests.engine_fixtures import labelled, recording
 
 BANK = [[5.0, 8.0], [8.0, 12.0], [16.0, 24.0]]

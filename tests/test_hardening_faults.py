@@ -22,7 +22,7 @@ from adapters.robot.adapter import RobotAdapter
 from adapters.sources.publisher import StreamPublisher, make_stream_info
 from daemon.bus import open_session
 from daemon.config import IntentdConfig, RobotConfig
-from daemon.model import save_model
+from daemon.core.model import save_model
 from daemon.service.daemon import IntentService
 from daemon.wire import encode_chunk
 from tests.conftest import free_port

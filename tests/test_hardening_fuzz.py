@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from daemon.config import ConfigError, load_config
-from daemon.model import ArtifactError, load_model
+from daemon.core.model import ArtifactError, load_model
 from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_chunk
 from fuzz.targets import TARGETS
 
@@ -91,7 +91,7 @@ def test_decision_round_trip_and_unknown_fields(p, label, seq, t, extra):
     assert decode_json(json.dumps(obj).encode(), Decision) == d
 
 
-# -- regressions of the fuzz findings (fixed in daemon/config and daemon/model) ------------------
+# -- regressions of the fuzz findings (fixed in daemon/config and daemon/core/model) ------------------
 
 def test_non_utf8_config_is_a_config_error(tmp_path):
     p = tmp_path / "c.yaml"
@@ -101,7 +101,7 @@ def test_non_utf8_config_is_a_config_error(tmp_path):
 
 
 def test_forged_model_with_numeric_channels_is_an_artifact_error(tmp_path):
-    from daemon.model.artifact import _content_id, _sha
+    from daemon.core.model.artifact import _content_id, _sha
     from fuzz.targets import _npz, good_model_arrays
 
     good = good_model_arrays()

@@ -26,7 +26,7 @@ from daemon.config import (
     load_config,
     parse_config,
 )
-from daemon.model import ArtifactError, load_model, save_model
+from daemon.core.model import ArtifactError, load_model, save_model
 from daemon.service.daemon import IntentService
 from tests.conftest import free_port
 from tests.hardening_fixtures import ROOT, router_process
@@ -43,7 +43,7 @@ BANNED_ATTR_CALLS = {("yaml", "load"), ("yaml", "unsafe_load"), ("yaml", "full_l
                      ("pd", "read_pickle"), ("pandas", "read_pickle"), ("torch", "load"),
                      ("importlib", "import_module")}
 # The one sanctioned dynamic import: the CLI's fixed table of sub-command modules (checked below).
-ALLOWED = {("daemon/cli.py", "importlib")}
+ALLOWED = {("daemon/apps/cli.py", "importlib")}
 
 
 def unsafe_constructs(source: str, name: str) -> list[str]:
@@ -93,7 +93,7 @@ def test_no_pickle_eval_or_dynamic_import_on_any_load_path():
         found += unsafe_constructs(p.read_text(encoding="utf-8"), str(p.relative_to(ROOT)))
     assert found == [], "\n".join(found)
     # The CLI's import_module takes modules from a literal table of our own packages only.
-    cli = ast.parse((ROOT / "daemon/cli.py").read_text())
+    cli = ast.parse((ROOT / "daemon/apps/cli.py").read_text())
     table = next(n.value for n in ast.walk(cli) if isinstance(n, ast.AnnAssign | ast.Assign)
                  and "COMMANDS" in ast.unparse(n.targets[0] if isinstance(n, ast.Assign) else n.target))
     modules = [module for module, _ in ast.literal_eval(table).values()]

@@ -7,9 +7,21 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from daemon.config import parse_config
-from daemon.engine import StreamEngine, batch_covariances, features, make_chain, make_covariance
-from daemon.features import IncrementalTangent, SlidingCovariance, TangentSpace, regularize, ridge
-from daemon.features.eigupdate import rank_one_update
+from daemon.core.engine import (
+    StreamEngine,
+    batch_covariances,
+    features,
+    make_chain,
+    make_covariance,
+)
+from daemon.core.features import (
+    IncrementalTangent,
+    SlidingCovariance,
+    TangentSpace,
+    regularize,
+    ridge,
+)
+from daemon.core.features.eigupdate import rank_one_update
 from tests.engine_fixtures import recording, trained
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from daemon.cli import main
-from daemon.model import load_model
-from daemon.offline.datasets import Recording, save_npz
+from daemon.apps.cli import main
+from daemon.core.model import load_model
+from daemon.datasets import Recording, save_npz
 from tests.tiny_model import lateralised_recording
 
 FS = 160.0
@@ -73,7 +73,7 @@ def test_train_selects_a_pipeline_and_evaluates(tmp_path: Path, capsys: pytest.C
 
 
 def test_unknown_run_is_refused(tmp_path: Path) -> None:
-    from daemon.offline.datasets import InvalidRequestError
+    from daemon.datasets import InvalidRequestError
 
     with pytest.raises(InvalidRequestError):
         main(["train", "--dataset", "eegmmidb", "--runs", "5", "--data-path", str(tmp_path),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daemon.offline.datasets import Event
+from daemon.datasets import Event
 from daemon.offline.labelling import LEFT, NONE, RIGHT, cue_labels, mocap_labels, mocap_segments
 
 FS_EEG, FS_MOCAP = 160.0, 100.0

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon.apps.report_app import html_of, md_table
 from daemon.config import parse_config
+from daemon.datasets import Recording
 from daemon.offline import analyses
-from daemon.offline.datasets import Recording
-from daemon.offline.report_app import html_of, md_table
 from tests.tiny_model import lateralised_recording
 
 FS = 160.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from daemon.config import parse_config
-from daemon.offline.datasets import Event, Recording
+from daemon.datasets import Event, Recording
 from daemon.offline.search import (
     SearchSpace,
     all_windows,

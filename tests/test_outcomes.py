@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from daemon.decision import Side
-from daemon.offline.datasets import Event as Ev
-from daemon.offline.datasets import Recording
+from daemon.core.decision import Side
+from daemon.datasets import Event as Ev
+from daemon.datasets import Recording
 from daemon.offline.outcomes import (
     Event,
     Trial,

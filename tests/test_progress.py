@@ -13,7 +13,7 @@ import termios
 
 import pytest
 
-from daemon import progress
+import daemon.progress as progress
 from daemon.offline.inputs import progress_bar
 from tests.conftest import SHARED_DATA
 
@@ -79,7 +79,7 @@ def read_pty(fd: int, proc: subprocess.Popen) -> str:
 @pytest.mark.skipif(not (SHARED_DATA / "xdf" / "minimal.xdf").is_file(), reason="XDF examples absent")
 @pytest.mark.parametrize("quiet", [False, True])
 def test_replay_draws_its_bar_on_a_tty_only(endpoint: str, quiet: bool) -> None:
-    cmd = [sys.executable, "-m", "daemon.cli", "replay", str(SHARED_DATA / "xdf" / "minimal.xdf"),
+    cmd = [sys.executable, "-m", "daemon.apps.cli", "replay", str(SHARED_DATA / "xdf" / "minimal.xdf"),
            "--mapping", "Hello=left", "--speed", "20", "--chunk", "3", "--mode", "client", "--connect", endpoint]
     cmd += ["--quiet"] if quiet else []
     master, slave = os.openpty()

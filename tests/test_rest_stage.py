@@ -5,15 +5,15 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from daemon.classifier import make_evaluator
-from daemon.classifier.staged import TwoStageEvaluator
 from daemon.config import parse_config
-from daemon.engine import StreamEngine, features
-from daemon.features import TangentSpace
-from daemon.model import ArtifactError, RestStage, load_model, save_model, with_id
-from daemon.offline.datasets import Event
+from daemon.core.classifier import make_evaluator
+from daemon.core.classifier.staged import TwoStageEvaluator
+from daemon.core.engine import StreamEngine, features
+from daemon.core.features import TangentSpace
+from daemon.core.model import ArtifactError, RestStage, load_model, save_model, with_id
+from daemon.datasets import Event
 from daemon.offline.labelling import LEFT, NONE, REST, RIGHT, Movement, cue_labels, mocap_labels
-from daemon.training import LabelledData, fit_model
+from daemon.offline.training import LabelledData, fit_model
 from tests.tiny_model import CHANNELS
 
 FS = 160.0
@@ -89,7 +89,7 @@ def test_engine_streams_the_rest_probability_of_the_estimator():
     assert ok.sum() > len(data) // 2
     assert eng.policy.policy == "evidence"  # policy auto: a rest model gets the evidence policy
     # The engine's p(rest) equals the fitted rest estimator on the same windows.
-    from daemon.engine import batch_covariances
+    from daemon.core.engine import batch_covariances
     covs, idx = batch_covariances(data, FS, res.model.engine)
     x, _ = features(covs, "tangent", TangentSpace(res.model.reference))
     want = res.rest.estimator.predict_proba(x)[:, 1]

@@ -81,7 +81,7 @@ def test_renders_frames_offscreen(tmp_path):
 
 
 def test_demo_cli_without_recording(tmp_path):
-    from daemon.cli import main
+    from daemon.apps.cli import main
 
     summary = tmp_path / "summary.json"
     assert main(["robot", "--demo-fetch", "right", "--summary", str(summary), "--log-level", "warning"]) == 0
@@ -90,7 +90,7 @@ def test_demo_cli_without_recording(tmp_path):
 
 
 def test_demo_cli_refuses_bad_sides(capsys):
-    from daemon.cli import main
+    from daemon.apps.cli import main
 
     assert main(["robot", "--demo-fetch", "up"]) == 2
     assert "left/right" in capsys.readouterr().err
@@ -109,7 +109,7 @@ def test_one_command_left_right_recording(tmp_path):
         INTENTD__ROBOT__RECORD_FPS="4",
     )
     proc = subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "robot", "--demo-fetch", "left,right", "--record", str(out),
+        [sys.executable, "-m", "daemon.apps.cli", "robot", "--demo-fetch", "left,right", "--record", str(out),
          "--log-level", "warning"],
         capture_output=True, text=True, timeout=600, env=env, cwd=ROOT,
     )

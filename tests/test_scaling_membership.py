@@ -9,7 +9,7 @@ import numpy as np
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info
 from daemon.bus import open_session
-from daemon.model import save_model
+from daemon.core.model import save_model
 from daemon.service.assignment import assign
 from daemon.service.daemon import IntentService
 from tests.conftest import free_port

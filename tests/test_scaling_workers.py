@@ -16,7 +16,7 @@ import yaml
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info
 from daemon.bus import open_session
-from daemon.model import save_model
+from daemon.core.model import save_model
 from daemon.service.assignment import assign
 from tests.conftest import free_port
 from tests.service_fixtures import client_bus, router_bus

@@ -11,8 +11,8 @@ import numpy as np
 from adapters.sources.publisher import StreamPublisher, make_stream_info
 from daemon.bus import open_session
 from daemon.config import parse_config
-from daemon.engine import StreamEngine
-from daemon.model import save_model
+from daemon.core.engine import StreamEngine
+from daemon.core.model import save_model
 from daemon.service.daemon import IntentService
 from daemon.wire import Directive, Status, decode_json
 from tests.conftest import free_port

@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info
-from daemon.model import save_model
+from daemon.core.model import save_model
 from daemon.wire import encode_chunk
 from tests.service_fixtures import Collector, running_system
 from tests.tiny_model import CHANNELS, synthetic, tiny_model

@@ -11,7 +11,7 @@ import numpy as np
 import yaml
 
 from daemon.bus import open_session
-from daemon.model import save_model
+from daemon.core.model import save_model
 from daemon.wire import encode_chunk
 from tests.conftest import free_port
 from tests.service_fixtures import client_bus, router_bus
@@ -135,7 +135,7 @@ def test_sd_notify_ready_watchdog_stopping(tmp_path):
 def test_live_path_loads_no_training_or_robot_library():
     """`intentd run` and its workers score with numpy/scipy arrays only: scikit-learn, pyriemann,
     MNE, matplotlib and MuJoCo stay unloaded (they cost seconds of start-up per process)."""
-    probe = ("import sys, daemon.service.app, daemon.service.supervisor, daemon.model;"
+    probe = ("import sys, daemon.apps.run_app, daemon.service.supervisor, daemon.core.model;"
              "print(','.join(m for m in ('sklearn', 'pyriemann', 'mne', 'matplotlib', 'mujoco') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -9,8 +9,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info
-from daemon.engine import StreamEngine
-from daemon.model import save_model
+from daemon.core.engine import StreamEngine
+from daemon.core.model import save_model
 from tests.engine_fixtures import recording, trained
 from tests.service_fixtures import Collector, running_system
 

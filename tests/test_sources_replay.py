@@ -16,7 +16,7 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from adapters.sources.replay import recording_stream_info, replay
 from daemon.bus import open_session
 from daemon.config import BusConfig
-from daemon.offline.datasets import Event, Recording, load_eegmmidb, save_npz
+from daemon.datasets import Event, Recording, load_eegmmidb, save_npz
 from daemon.wire import Marker, decode_chunk, decode_json
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -185,7 +185,7 @@ def test_cli_replays_an_npz_file(endpoint: str, tmp_path: Path) -> None:
     col = Collector(dst, "clitest")
     try:
         proc = subprocess.run(
-            [sys.executable, "-m", "daemon.cli", "replay", str(path), "--stream", "clitest", "--chunk", "25",
+            [sys.executable, "-m", "daemon.apps.cli", "replay", str(path), "--stream", "clitest", "--chunk", "25",
              "--speed", "4", "--mode", "client", "--connect", endpoint],
             capture_output=True, text=True, timeout=60,
         )
@@ -199,7 +199,7 @@ def test_cli_replays_an_npz_file(endpoint: str, tmp_path: Path) -> None:
             np.array_equal(c.data, rec.data[c.seq : c.seq + 25].astype(np.float32)) for c in chunks
         )
         bad = subprocess.run(
-            [sys.executable, "-m", "daemon.cli", "replay", "--dataset", "eegmmidb", "--subject", "1",
+            [sys.executable, "-m", "daemon.apps.cli", "replay", "--dataset", "eegmmidb", "--subject", "1",
              "--runs", "5", "--data-path", str(tmp_path)],
             capture_output=True, text=True, timeout=60,
         )

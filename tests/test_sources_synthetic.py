@@ -204,7 +204,7 @@ def test_streamed_over_zenoh_equals_the_block_with_cue_markers() -> None:
 
         # The CLI streams the same seed; a late joiner gets the description from the queryable.
         proc = subprocess.Popen(
-            [sys.executable, "-m", "daemon.cli", "synth", "--seed", "4", "--stream", "cli",
+            [sys.executable, "-m", "daemon.apps.cli", "synth", "--seed", "4", "--stream", "cli",
              "--duration", "3", "--mode", "client", "--connect", ep],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )

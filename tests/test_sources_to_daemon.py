@@ -12,7 +12,7 @@ import pylsl
 from adapters.sources.brainflow_source import board_layout, run_brainflow_bridge
 from adapters.sources.lsl import resolve_stream, run_lsl_bridge
 from daemon.bus import open_session
-from daemon.model import save_model
+from daemon.core.model import save_model
 from tests.service_fixtures import Collector, client_bus, running_system
 from tests.tiny_model import CHANNELS, tiny_model
 

@@ -15,11 +15,11 @@ import pytest
 from adapters.sources.publisher import StreamPublisher
 from adapters.sources.replay import recording_stream_info, replay
 from adapters.sources.replay_app import load_recording
+from daemon.apps.cli import build_parser
 from daemon.bus import open_session
-from daemon.cli import build_parser
-from daemon.model import save_model
-from daemon.offline.datasets import FormatError, InvalidRequestError, load_file
-from daemon.offline.xdf import list_streams, read_xdf
+from daemon.core.model import save_model
+from daemon.datasets import FormatError, InvalidRequestError, load_file
+from daemon.datasets.xdf import list_streams, read_xdf
 from daemon.service.channels import ChannelMismatch
 from tests.conftest import SHARED_DATA
 from tests.service_fixtures import client_bus, running_system
@@ -72,7 +72,7 @@ def test_stream_choice_errors_list_the_streams() -> None:
 
 
 def test_empty_streams_file_is_a_one_line_error_naming_them() -> None:
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "replay", str(XDF / "empty_streams.xdf")],
+    proc = subprocess.run([sys.executable, "-m", "daemon.apps.cli", "replay", str(XDF / "empty_streams.xdf")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -117,7 +117,7 @@ def test_clock_resets_replays_every_sample_once_with_monotonic_t0(endpoint: str)
 
 def test_cli_replays_clock_resets_in_full(endpoint: str) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
+        [sys.executable, "-m", "daemon.apps.cli", "replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
          "--speed", "2000", "--chunk", "100", "--mode", "client", "--connect", endpoint],
         capture_output=True, text=True, timeout=120,
     )
@@ -175,7 +175,7 @@ def test_train_and_evaluate_read_xdf_with_their_mapping(command: str, capsys) ->
 
 @pytest.mark.slow
 def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path, capsys) -> None:
-    from daemon.cli import main
+    from daemon.apps.cli import main
 
     common = ["--dataset", "file", "--file", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
               "--mapping", '{"Test": "left", "Blah": "right"}']

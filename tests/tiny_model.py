@@ -7,9 +7,9 @@ from functools import lru_cache
 import numpy as np
 
 from daemon.config import parse_config
-from daemon.model import Model
-from daemon.offline.datasets import Event, Recording
-from daemon.training import LabelledData, fit_model
+from daemon.core.model import Model
+from daemon.datasets import Event, Recording
+from daemon.offline.training import LabelledData, fit_model
 
 CHANNELS = ("C3", "C4", "CZ", "FC3", "FC4", "CP3", "CP4", "PZ")
 

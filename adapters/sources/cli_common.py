@@ -14,7 +14,7 @@ import zenoh
 from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig, ConfigError, load_config
-from daemon.offline.datasets import DatasetError
+from daemon.datasets import DatasetError
 from daemon.wire import StreamInfo
 
 

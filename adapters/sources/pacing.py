@@ -19,7 +19,7 @@ from daemon.wire.eeg import MAX_SAMPLES
 
 if TYPE_CHECKING:
     from adapters.sources.publisher import StreamPublisher
-    from daemon.offline.datasets import Event
+    from daemon.datasets import Event
 
 
 class Pacer:

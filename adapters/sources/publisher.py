@@ -8,7 +8,6 @@ late-joiner queryable are handled here so that no source can get them wrong.
 from __future__ import annotations
 
 import threading
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -16,8 +15,9 @@ import numpy as np
 import zenoh
 
 from daemon.wire import ENCODING_SCHEMA, Marker, StreamInfo, encode_chunk
+from daemon.wire.describe import describe_stream
 from daemon.wire.eeg import MAX_SAMPLES
-from daemon.wire.keys import eeg_key, info_key, markers_key, valid_stream_name
+from daemon.wire.keys import eeg_key, info_key, markers_key
 
 EEG_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(ENCODING_SCHEMA)
 JSON_ENCODING = zenoh.Encoding.APPLICATION_JSON
@@ -25,11 +25,6 @@ JSON_ENCODING = zenoh.Encoding.APPLICATION_JSON
 
 class SourceError(Exception):
     """A source that cannot start or continue (bad stream name, no device, bad samples...)."""
-
-
-def make_desc_id(*parts: object) -> int:
-    """A stable 32-bit id of a description: the CRC32 of its defining fields."""
-    return zlib.crc32("\x1f".join(map(str, parts)).encode())
 
 
 def make_stream_info(
@@ -43,23 +38,19 @@ def make_stream_info(
     source: str = "",
     subject: str = "",
 ) -> StreamInfo:
-    """A validated :class:`StreamInfo` whose ``desc_id`` changes whenever a field changes.
+    """A validated :class:`StreamInfo` whose ``desc_id`` changes whenever a field changes
+    (:func:`daemon.wire.describe.describe_stream`).
 
     Raises
     ------
     SourceError
         Invalid stream name or fields (the message says which).
     """
-    if not valid_stream_name(stream):
-        raise SourceError(f"stream name {stream!r} must be one key chunk (no / * $ ? # or spaces)")
-    desc_id = make_desc_id(stream, channels, sfreq, dtype, units, scale, source, subject)
     try:
-        return StreamInfo(
-            stream=stream, channels=list(channels), sfreq=float(sfreq), dtype=dtype, units=units,
-            scale=scale, desc_id=desc_id, source=source, subject=subject,
-        )
+        return describe_stream(stream, channels, sfreq, dtype=dtype, units=units, scale=scale,
+                               source=source, subject=subject)
     except ValueError as exc:
-        raise SourceError(f"invalid stream description: {exc}") from None
+        raise SourceError(str(exc)) from None
 
 
 def chunk_bounds(n_samples: int, chunk: int) -> Iterator[tuple[int, int]]:

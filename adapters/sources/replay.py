@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from adapters.sources.pacing import PacedStats, paced_publish
-from adapters.sources.publisher import SourceError, StreamPublisher, make_stream_info
-from daemon.offline.datasets import Event, Recording
+from adapters.sources.publisher import SourceError, StreamPublisher
+from daemon.datasets import Event, Recording, recording_description
 from daemon.wire import StreamInfo
 
 
@@ -57,11 +57,10 @@ class _Passes:
 
 def recording_stream_info(recording: Recording, stream: str, dtype: str = "float32") -> StreamInfo:
     """The stream description of a replayed recording (microvolts, the recording's rate)."""
-    return make_stream_info(
-        stream, recording.channels, recording.sfreq, dtype=dtype, units="uV",
-        source=f"replay:{recording.source}" if recording.source else "replay",
-        subject=recording.subject,
-    )
+    try:
+        return recording_description(recording, stream, dtype)
+    except ValueError as exc:
+        raise SourceError(str(exc)) from None
 
 
 def replay(

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import daemon.progress as progress
 from adapters.sources.cli_common import (
     add_common_arguments,
     bus_config,
@@ -16,8 +17,7 @@ from adapters.sources.cli_common import (
     stop_on_signals,
 )
 from adapters.sources.replay import recording_stream_info, replay
-from daemon import progress
-from daemon.offline.datasets import (
+from daemon.datasets import (
     EEGMMIDB_MAPPING,
     InvalidRequestError,
     Recording,

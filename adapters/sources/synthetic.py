@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import signal
 
-from daemon.offline.datasets import Event, Recording
+from daemon.datasets import Event, Recording
 
 if TYPE_CHECKING:  # the generator itself needs no bus; only stream_synthetic does
     from adapters.sources.publisher import StreamPublisher

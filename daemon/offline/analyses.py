@@ -3,7 +3,7 @@
 Each analysis trains on the training recordings and scores window-wise on the test recordings
 (windows whose newest sample lies in a cue span, every ``stride``-th window). Training labels
 span ``[cue + shift, end + shift]`` (default shift 0.5 s, see docs/offline.md); every
-classifier is one of :mod:`daemon.classifier` and is scored through its live evaluator.
+classifier is one of :mod:`daemon.core.classifier` and is scored through its live evaluator.
 
 - :func:`grid` (Table I): window x band,
 - :func:`feature_table` (Table II): raw / covariance / tangent, with and without derivative,
@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from pyriemann.geometry.mean import mean_riemann
 
-from daemon.classifier import fit_classifier, make_evaluator
 from daemon.config.engine import ClassifierConfig, EngineConfig
-from daemon.engine import features, make_chain
-from daemon.features import TangentSpace
+from daemon.core.classifier import fit_classifier, make_evaluator
+from daemon.core.engine import features, make_chain
+from daemon.core.features import TangentSpace
 from daemon.offline.regions import REGIONS, select
 from daemon.offline.search import all_windows, trial_blocks, window_labels, with_dsp
 
@@ -121,7 +121,7 @@ def feature_table(train, test, base, channels, progress=None, stride: int = 8) -
 
 
 def classifier_table(train, test, base, channels, progress=None, stride: int = 8) -> dict:
-    """Table III: every classifier of :mod:`daemon.classifier` on tangent vectors (MDM on matrices)."""
+    """Table III: every classifier of :mod:`daemon.core.classifier` on tangent vectors (MDM on matrices)."""
     kinds = ("svm", "logreg", "mlp", "forest", "mdm")
     out = {}
     for i, k in enumerate(kinds):
@@ -181,7 +181,7 @@ COMMIT_LEVELS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 
 def stream_probabilities(model, recording, chunk: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t, [p_left, p_right], p_rest) of every output of the live engine over a recording."""
-    from daemon.engine import StreamEngine
+    from daemon.core.engine import StreamEngine
 
     eng = StreamEngine(model, recording.sfreq)
     outs = [eng.process(recording.data[a : a + chunk]) for a in range(0, recording.n_samples, chunk)]
@@ -199,7 +199,7 @@ def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, 
     the model's other levels) then replays its probabilities at each commit level, with the
     rejection level at ``reject_ratio`` x commit (as the training's search).
     """
-    from daemon.decision import EvidencePolicy, Reason, effective
+    from daemon.core.decision import EvidencePolicy, Reason, effective
     from daemon.offline.outcomes import Event, recording_outcomes
 
     t, p, pr = stream_probabilities(model, recording, chunk)

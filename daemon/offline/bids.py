@@ -6,7 +6,7 @@ microvolts, what ``mne-bids`` writes for data it converts), ``events.tsv`` from 
 recording holds motion capture, BIDS motion data (``motion/..._tracksys-intentd_motion.tsv``
 with its ``channels.tsv`` and ``motion.json``; a ``LATENCY`` column gives each mocap sample's
 time from the EEG's first sample, as mocap arrives at its own rate). :func:`load_bids` reads
-runs back as :class:`~daemon.offline.datasets.Recording`.
+runs back as :class:`~daemon.datasets.Recording`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.offline.datasets import (
+from daemon.datasets import (
     DataNotFoundError,
     FormatError,
     InvalidRequestError,

@@ -3,10 +3,10 @@
 A :class:`Pipeline` is a complete, live-runnable configuration: channel set, the bands and
 windows of its filter bank (one branch = one band x one window), the derivative, the
 classifier. Its covariances come from the live path's own code
-(:func:`daemon.offline.search.all_windows` -> :func:`daemon.engine.batch_covariances`, a
+(:func:`daemon.offline.search.all_windows` -> :func:`daemon.core.engine.batch_covariances`, a
 filter bank's (K, branches, n, n) stacks included), its features from the engine's tangent
-projection (:class:`daemon.features.filterbank.TangentBank`), its classifier from
-:mod:`daemon.classifier`, scored through the live evaluator.
+projection (:class:`daemon.core.features.filterbank.TangentBank`), its classifier from
+:mod:`daemon.core.classifier`, scored through the live evaluator.
 
 Scoring (:func:`cross_validate`): the outer folds hold out contiguous blocks of trials
 (:func:`daemon.offline.search.grouped_folds`); on each outer training side the tangent
@@ -28,11 +28,11 @@ from typing import Literal
 
 import numpy as np
 
-from daemon.classifier import fit_classifier, make_evaluator
 from daemon.config.engine import ClassifierConfig, EngineConfig
-from daemon.engine import features
-from daemon.features import TangentSpace
-from daemon.features.filterbank import TangentBank
+from daemon.core.classifier import fit_classifier, make_evaluator
+from daemon.core.engine import features
+from daemon.core.features import TangentSpace
+from daemon.core.features.filterbank import TangentBank
 from daemon.offline.regions import CHANNEL_SETS, select
 from daemon.offline.search import (
     all_windows,
@@ -41,7 +41,7 @@ from daemon.offline.search import (
     trial_blocks,
     window_labels,
 )
-from daemon.training import training_reference
+from daemon.offline.training import training_reference
 
 Progress = Callable[[str, int, int], None]
 ClassifierKind = Literal["logreg", "svm"]
@@ -163,7 +163,7 @@ def tangent_vectors(covs: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 def calibration_groups(groups: np.ndarray, n_blocks: int = 4) -> np.ndarray:
     """Blocks of consecutive trials for the SVM's Platt calibration folds, as the final fit
-    uses (:func:`daemon.training.calibration_blocks`): single-trial folds can invert the sigmoid."""
+    uses (:func:`daemon.offline.training.calibration_blocks`): single-trial folds can invert the sigmoid."""
     return trial_blocks(groups, n_blocks)
 
 

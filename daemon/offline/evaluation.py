@@ -2,7 +2,7 @@
 
 The full-speed path feeds wire-encoded chunks to :class:`daemon.service.stream_session.StreamSession`
 (the object the daemon runs per stream: channel map, seq bookkeeping, :class:`StreamEngine`).
-The real-time path (:mod:`daemon.offline.zenoh_eval`) publishes the same chunks over Zenoh to an
+The real-time path (:mod:`daemon.apps.zenoh_eval`) publishes the same chunks over Zenoh to an
 in-process daemon and collects its decisions. Both produce a :class:`Trace`; :func:`score` turns a
 trace into the summary.
 
@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.classifier.base import CLASSES
 from daemon.config.engine import DecisionConfig
-from daemon.decision import Directive, Policy, cue_kind
-from daemon.model import Model
-from daemon.offline.datasets import Recording
+from daemon.core.classifier.base import CLASSES
+from daemon.core.decision import Directive, Policy, cue_kind
+from daemon.core.model import Model
+from daemon.datasets import Recording, recording_description
 from daemon.offline.labelling import cue_labels
 from daemon.offline.outcomes import Event
 from daemon.service.stream_session import StreamSession
@@ -52,9 +52,7 @@ class Trace:
 
 def stream_info_of(recording: Recording, stream: str = "eval", dtype: str = "float32") -> StreamInfo:
     """Description of a recording streamed in microvolts (same fields as a replay source)."""
-    from adapters.sources.replay import recording_stream_info
-
-    return recording_stream_info(recording, stream, dtype)
+    return recording_description(recording, stream, dtype)
 
 
 @dataclass

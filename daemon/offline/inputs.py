@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from daemon.offline.datasets import (
+from daemon.datasets import (
     DatasetError,
     Recording,
     load_eegmmidb,

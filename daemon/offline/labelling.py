@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from daemon.classifier.base import CLASSES
+from daemon.core.classifier.base import CLASSES
 
 LEFT, RIGHT, NONE, REST = 0, 1, -1, 2
 REST_SETTLE_S = 2.0  # a 2 s window ending this long after rest starts holds rest only

@@ -28,7 +28,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from daemon.decision.vocab import Side
+from daemon.core.decision.vocab import Side
 
 SETTLE_S = 2.0  # a window that ends this long after a rest onset holds rest only (2 s windows)
 
@@ -57,7 +57,7 @@ class Event:
 
 
 def trials_of(recording, offset_s: float = 0.0) -> list[Trial]:
-    """Left/right events of a :class:`~daemon.offline.datasets.Recording` as trials (s)."""
+    """Left/right events of a :class:`~daemon.datasets.Recording` as trials (s)."""
     fs = recording.sfreq
     return [Trial(offset_s + e.onset / fs, offset_s + (e.onset + e.duration) / fs, Side(e.label))
             for e in recording.events if e.label in ("left", "right")]

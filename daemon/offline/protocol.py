@@ -1,7 +1,7 @@
 """The cue protocol: randomised, balanced left/right trials with rest and action periods.
 
 Pure scheduling (no bus, no clock): :func:`schedule` returns the cues; ``intentd protocol``
-(:mod:`daemon.offline.protocol_app`) publishes them as markers at their times.
+(:mod:`daemon.apps.protocol_app`) publishes them as markers at their times.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ Format (a directory, everything appended as it arrives, flushed at least every
 - ``mocap.f32`` + ``mocap.jsonl``: motion-capture chunks (wire EEG layout on ``.../mocap``):
   rows of float32 values, and one ``{"seq", "t0", "n", "n_channels"}`` line per chunk.
 
-:func:`load_recording` returns a :class:`~daemon.offline.datasets.Recording` whose events are
+:func:`load_recording` returns a :class:`~daemon.datasets.Recording` whose events are
 the markers (``seq`` -> onset, or their time ``t`` matched to the chunk timestamps;
 ``duration`` s -> samples); :func:`to_mne` an ``mne.io.RawArray``.
 """
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from daemon.offline.datasets import Event, FormatError, Recording
+from daemon.datasets import Event, FormatError, Recording
 from daemon.wire import Marker, StreamInfo, WireError, decode_chunk, decode_json
 from daemon.wire.keys import eeg_key, info_key, markers_key, mocap_key
 

@@ -46,7 +46,7 @@ def resolve(available: Sequence[str], wanted: Sequence[str] | None) -> list[str]
 
 def select(recording, wanted: Sequence[str] | None):
     """The recording restricted to ``wanted`` channels (a new Recording)."""
-    from daemon.offline.datasets import Recording
+    from daemon.datasets import Recording
 
     names = resolve(recording.channels, wanted)
     if names == list(recording.channels):

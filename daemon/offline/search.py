@@ -1,7 +1,7 @@
 """Hyper-parameter search: window x band x label shift x C x gamma, cross-validated by trial.
 
 Covariances are computed once per (window, band) with the live path's own code
-(:func:`daemon.engine.batch_covariances`), projected once to the tangent space at their
+(:func:`daemon.core.engine.batch_covariances`), projected once to the tangent space at their
 Riemannian mean (label-free), and the SVM grid (C x gamma) runs on precomputed RBF kernels of
 the resulting vectors. Folds hold out whole trials, so overlapping windows of one trial are never on both sides of a split
 (:func:`grouped_folds`): contiguous blocks of trials.
@@ -22,8 +22,8 @@ from sklearn.svm import SVC
 from threadpoolctl import threadpool_limits
 
 from daemon.config.engine import EngineConfig
-from daemon.engine import batch_covariances, features
-from daemon.features import TangentSpace
+from daemon.core.engine import batch_covariances, features
+from daemon.core.features import TangentSpace
 from daemon.offline.labelling import cue_labels
 from daemon.offline.regions import CHANNEL_SETS, select
 
@@ -330,13 +330,13 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
                 settle_s: float = 2.0, train_stride: int = 8) -> OutOfFold:
     """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
 
-    Each fold fits the model (:func:`daemon.training.fit_windows`, both stages) on the other
+    Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages) on the other
     blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and predicts
     every window of the held-out block, labelled or not, so the policy runs on a realistic stream.
     """
-    from daemon.classifier import make_evaluator
-    from daemon.classifier.staged import TwoStageEvaluator
-    from daemon.training import WindowSet, fit_windows
+    from daemon.core.classifier import make_evaluator
+    from daemon.core.classifier.staged import TwoStageEvaluator
+    from daemon.offline.training import WindowSet, fit_windows
 
     w = all_windows(recordings, engine, stride)
     y = np.full(len(w.sample), -1, dtype=np.int64)
@@ -380,7 +380,7 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
                     oof: OutOfFold | None = None) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
-    Every candidate runs :class:`daemon.decision.EvidencePolicy` (the live code) over the
+    Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
     out-of-fold probabilities; directives are scored by :mod:`daemon.offline.outcomes` against
     the held-out segment's trials and clean rest.
     """
@@ -411,7 +411,7 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,
                   refr: float) -> PolicyCandidate:
     """Run the live evidence policy over each held-out segment and pool the outcome counts."""
-    from daemon.decision import EvidencePolicy, Reason
+    from daemon.core.decision import EvidencePolicy, Reason
     from daemon.offline.outcomes import Event, outcomes
 
     n = correct = false = 0
@@ -436,8 +436,8 @@ def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: flo
 
 def _score_cued(segs: list, span: tuple[float, float]) -> float:
     """Cued-mode accuracy of a span: per trial, the sign of the mean log(p_right / p_left) of
-    its windows in the span (the live rule of :class:`daemon.decision.DecisionPolicy`)."""
-    from daemon.decision.evidence import logit
+    its windows in the span (the live rule of :class:`daemon.core.decision.DecisionPolicy`)."""
+    from daemon.core.decision.evidence import logit
 
     n = correct = 0
     for t, p, trials, _, _ in segs:

@@ -42,8 +42,8 @@ from daemon.bus import (
     query_to_loop,
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
-from daemon.decision import cue_kind
-from daemon.engine import StreamEngine
+from daemon.core.decision import cue_kind
+from daemon.core.engine import StreamEngine
 from daemon.service.membership import Membership, watch
 from daemon.service.models import ModelRegistry
 from daemon.service.stream_session import StreamSession

@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 
 from daemon.config.service import ServiceConfig
-from daemon.model import ArtifactError, Model, load_model
+from daemon.core.model import ArtifactError, Model, load_model
 
 log = logging.getLogger("intentd.models")
 

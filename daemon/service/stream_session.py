@@ -17,10 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from daemon.config.engine import DecisionConfig
-from daemon.decision import DecisionOutput
-from daemon.decision import Directive as Commit
-from daemon.engine import ChunkResult, StreamEngine
-from daemon.model import Model
+from daemon.core.decision import DecisionOutput
+from daemon.core.decision import Directive as Commit
+from daemon.core.engine import ChunkResult, StreamEngine
+from daemon.core.model import Model
 from daemon.service.channels import ChannelMismatch, channel_map
 from daemon.service.latency import LatencyWindow
 from daemon.wire import Decision, Directive, EegChunk, Marker, Status, StreamInfo

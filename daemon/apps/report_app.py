@@ -1,0 +1,294 @@
+"""``intentd report``: the study's analyses for EEGMMIDB subjects as PNG plots + Markdown/HTML.
+
+Per subject: train runs (default 3, 7) vs test runs (default 11). Table I (window x band),
+Table II (features x derivative), Table III (classifiers), per-region subsets, baselines
+(TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of the training's pipeline selection (nested
+block CV inside the training runs, with each one's test accuracy) and the probability of the true class around the cue (Fig. 4)
+from a model streamed through the daemon's per-stream code. Progress on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from daemon.config import load_config
+from daemon.datasets import load_eegmmidb
+from daemon.offline import analyses, candidates
+from daemon.offline.baselines import evaluate_baselines
+from daemon.offline.evaluation import stream_full_speed
+from daemon.offline.inputs import DEFAULT_DATA_PATH, eprint, parse_runs, progress_bar
+from daemon.offline.labelling import REST_SETTLE_S
+from daemon.offline.regions import CHANNEL_SETS, REGIONS
+from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues
+
+
+def _stride(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--subjects", default="1", help="EEGMMIDB subjects, comma-separated")
+    parser.add_argument("--train-runs", default="3,7")
+    parser.add_argument("--test-runs", default="11")
+    parser.add_argument("--data-path", metavar="DIR", help="directory holding MNE-eegbci-data")
+    parser.add_argument("--channels", choices=sorted(CHANNEL_SETS), default="sensorimotor",
+                        help="channel set of Tables I-III (default sensorimotor)")
+    parser.add_argument("--quick", action="store_true", help="smaller Table I grid (2 windows x 2 bands)")
+    parser.add_argument("--stride", type=_stride, default=8, metavar="N",
+                        help="train and score on every N-th window (default 8; larger is faster and coarser)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _plot_setup():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def bar_plot(values: dict[str, float], title: str, path: Path) -> None:
+    plt = _plot_setup()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.bar(list(values), list(values.values()), color="#4477aa")
+    ax.axhline(0.5, color="grey", ls="--", lw=1)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("accuracy")
+    ax.set_title(title)
+    ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def heatmap(table: dict, windows, bands, path: Path) -> None:
+    plt = _plot_setup()
+    m = np.array([[table[(w, b)] for b in bands] for w in windows])
+    fig, ax = plt.subplots(figsize=(6, 3))
+    im = ax.imshow(m, vmin=0.4, vmax=0.9, cmap="viridis")
+    ax.set_xticks(range(len(bands)), [f"{a:g}-{b:g}" for a, b in bands])
+    ax.set_yticks(range(len(windows)), [f"{w / 160:g} s" for w in windows])
+    for i in range(len(windows)):
+        for j in range(len(bands)):
+            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", color="w")
+    ax.set_title("Table I: window x band (held-out accuracy)")
+    fig.colorbar(im)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def curve_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) -> None:
+    plt = _plot_setup()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for name, (t, p) in curves.items():
+        ax.plot(t, p, label=name, lw=1)
+    ax.axvline(0, color="k", lw=1)
+    ax.axhline(0.5, color="grey", ls="--", lw=1)
+    ax.set_xlabel("time from cue (s)")
+    ax.set_ylabel("p(true class)")
+    ax.set_title("Fig. 4: probability around the cue")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def operating_plot(curves: dict[str, list[dict]], path: Path) -> None:
+    plt = _plot_setup()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for name, pts in curves.items():
+        ax.plot([q["false_directives_per_min"] for q in pts], [q["directive_accuracy"] for q in pts],
+                marker="o", lw=1, label=name)
+    ax.axvline(2.0, color="grey", ls="--", lw=1)
+    ax.set_xlabel("false directives per minute of clean rest")
+    ax.set_ylabel("directive accuracy")
+    ax.set_ylim(0, 1)
+    ax.set_title("Rejection/commit operating curve (self-paced, evidence policy)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def md_table(header: list[str], rows: list[list]) -> str:
+    fmt = [f"{v:.3f}" if isinstance(v, float) else str(v) for row in rows for v in row]
+    cells = [fmt[i : i + len(header)] for i in range(0, len(fmt), len(header))]
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+                     + ["| " + " | ".join(r) + " |" for r in cells])
+
+
+def html_of(markdown: str) -> str:
+    """A minimal HTML rendering of the report's Markdown (headings, tables, images, text)."""
+    out, in_table = ["<!doctype html><meta charset='utf-8'><title>intentd report</title><body>"], False
+    for line in markdown.splitlines():
+        if line.startswith("|"):
+            if set(line.replace("|", "")) <= {"-"}:
+                continue
+            if not in_table:
+                out.append("<table border=1 cellpadding=3>")
+                in_table = True
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            out.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            out.append("</table>")
+            in_table = False
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("!["):
+            src = line[line.index("(") + 1 : line.rindex(")")]
+            out.append(f"<img src='{html.escape(src)}'>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        out.append("</table>")
+    return "\n".join(out + ["</body>"])
+
+
+def candidate_table(train, test, base, stride: int, bar) -> list[dict]:
+    """The training's pipeline selection (nested block CV on ``train`` only), then each
+    pipeline's accuracy on ``test`` (reported, never used to choose)."""
+    sel = candidates.select_pipeline(train, base, stride=stride, progress=lambda w, d, t: bar(f"candidates {w}", d, t))
+    return [{**row, "test_accuracy": candidates.held_out_accuracy(train, test, s.pipeline, base, stride)}
+            for row, s in zip(sel.table(), sel.scored, strict=True)]
+
+
+def candidate_markdown(results: list[dict]) -> str:
+    rows = [[f"S{r['subject']:03d}", c["name"], c["pipeline"], c["cv_accuracy"], c["cv_sem"], c["test_accuracy"],
+             "yes" if c["chosen"] else ""] for r in results for c in r["candidates"]]
+    return md_table(["subject", "candidate", "pipeline", "CV accuracy", "CV s.e.", "test accuracy", "chosen"], rows)
+
+
+def subject_analyses(subject: int, args, base, windows, bands) -> dict:
+    data = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
+    train = load_eegmmidb(subject, parse_runs(args.train_runs), data)
+    test = load_eegmmidb(subject, parse_runs(args.test_runs), data)
+    chans = CHANNEL_SETS[args.channels]
+    bar = progress_bar(f"S{subject:03d}")
+    res: dict = {"subject": subject}
+    k = args.stride
+    res["grid"] = analyses.grid(train, test, base, chans, windows, bands, bar, stride=k)
+    res["features"] = analyses.feature_table(train, test, base, chans, bar, stride=k)
+    res["classifiers"] = analyses.classifier_table(train, test, base, chans, bar, stride=k)
+    res["regions"] = analyses.region_table(train, test, base, {**REGIONS, args.channels: chans}, bar, stride=k)
+    bar("baselines", 0, 1)
+    res["baselines"] = evaluate_baselines(train, test, stride=k)
+    bar("baselines", 1, 1)
+    res["candidates"] = candidate_table(train, test, base, k, bar)
+    # Fig. 4: a model at the report's default setting, streamed like the daemon would.
+    from daemon.offline.regions import select
+
+    engine = analyses.engine_of(base, analyses.Setting())
+    items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5)) for r in train]
+    model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
+    curves = []
+    for rec in test:
+        samples, _ = stream_full_speed(model, rec)
+        curves.append(analyses.probability_curve(samples.p_right, samples.seq, rec))
+    res["curve"] = (curves[0][0], np.nanmean(np.array([c[1] for c in curves]), axis=0))
+    # Operating curve (issue 12): the same setting with a rest stage, the evidence policy's
+    # commit level swept on the first test run.
+    items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5, REST_SETTLE_S)) for r in train]
+    if any((it.labels == 2).any() for it in items):
+        rest_model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
+        res["operating"] = analyses.operating_curve(rest_model, select(test[0], chans))
+    return res
+
+
+def run(args: argparse.Namespace) -> int:
+    base = load_config(args.config).engine
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    windows = (320, 480) if args.quick else analyses.WINDOWS
+    bands = ((5.0, 15.0), (8.0, 30.0)) if args.quick else analyses.BANDS
+    subjects = [int(s) for s in args.subjects.split(",")]
+    results = []
+    with threadpool_limits(1):
+        for s in subjects:
+            eprint(f"subject {s}: train runs {args.train_runs}, test runs {args.test_runs}")
+            results.append(subject_analyses(s, args, base, windows, bands))
+
+    def mean(key, cell):
+        return float(np.mean([r[key][cell] for r in results]))
+
+    grid = {(w, b): mean("grid", (w, b)) for w in windows for b in bands}
+    feats = {f"{k}{' + d/dt' if d else ''}": mean("features", (k, d))
+             for k in ("raw", "covariance", "tangent") for d in (False, True)}
+    clfs = {k: mean("classifiers", k) for k in results[0]["classifiers"]}
+    regions = {k: mean("regions", k) for k in results[0]["regions"]}
+    base_acc = {"intentd tangent+SVM": mean("classifiers", "svm"),
+                **{k: mean("baselines", k) for k in results[0]["baselines"]}}
+    heatmap(grid, windows, bands, out / "table1_grid.png")
+    bar_plot(feats, "Table II: features", out / "table2_features.png")
+    bar_plot(clfs, "Table III: classifiers", out / "table3_classifiers.png")
+    bar_plot(regions, "Channel subsets", out / "regions.png")
+    bar_plot(base_acc, "intentd vs baselines", out / "baselines.png")
+    curve_plot({f"S{r['subject']:03d}": r["curve"] for r in results}, out / "fig4_probability.png")
+    operating = {f"S{r['subject']:03d}": r["operating"] for r in results if "operating" in r}
+    if operating:
+        operating_plot(operating, out / "operating_curve.png")
+    subj = ", ".join(f"S{s:03d}" for s in subjects)
+    md = [
+        "# intentd offline report",
+        f"Subjects {subj}; train runs {args.train_runs}, test runs {args.test_runs}; channel set "
+        f"{args.channels}. Held-out window-wise accuracy on the cue span (window stride {args.stride}), "
+        "mean over subjects; training labels span cue+0.5 s to end+0.5 s.",
+        "## Table I: window x band",
+        md_table(["window"] + [f"{a:g}-{b:g} Hz" for a, b in bands],
+                 [[f"{w / 160:g} s"] + [grid[(w, b)] for b in bands] for w in windows]),
+        "![Table I](table1_grid.png)",
+        "## Table II: features",
+        md_table(["feature", "accuracy"], [[k, v] for k, v in feats.items()]),
+        "![Table II](table2_features.png)",
+        "## Table III: classifiers",
+        md_table(["classifier", "accuracy"], [[k, v] for k, v in clfs.items()]),
+        "![Table III](table3_classifiers.png)",
+        "## Channel subsets",
+        md_table(["subset", "accuracy"], [[k, v] for k, v in regions.items()]),
+        "![regions](regions.png)",
+        "## Baselines (same windows, 8-30 Hz, all channels)",
+        md_table(["method", "accuracy"], [[k, v] for k, v in base_acc.items()]),
+        "![baselines](baselines.png)",
+        "## Candidates (what `intentd train --select pipelines` chooses)",
+        "Nested contiguous-block CV inside the training runs (outer: 4 blocks of trials; inner: C); "
+        "from the simplest, a richer candidate is chosen only if its fold-wise gain exceeds one standard error. "
+        "The test-run accuracy is shown for comparison only: it takes no part in the choice.",
+        candidate_markdown(results),
+        "## Fig. 4: probability of the true class around the cue",
+        "Streamed through the daemon's per-stream code (StreamSession) at full speed.",
+        "![Fig. 4](fig4_probability.png)",
+    ]
+    if operating:
+        md += [
+            "## Operating curve: directive accuracy vs false directives per minute",
+            "Self-paced directives of the evidence policy (two-stage model with a rest stage) on the first "
+            "test run, the commit level swept (rejection level 0.3 x commit); one point per level.",
+            md_table(["subject", "commit", "directive accuracy", "false/min"],
+                     [[name, q["commit"], q["directive_accuracy"], q["false_directives_per_min"]]
+                      for name, pts in operating.items() for q in pts]),
+            "![operating curve](operating_curve.png)",
+        ]
+    text = "\n\n".join(md) + "\n"
+    (out / "report.md").write_text(text)
+    (out / "report.html").write_text(html_of(text))
+    summary = {"subjects": subjects, "grid": {f"{w}x{b[0]:g}-{b[1]:g}": v for (w, b), v in grid.items()},
+               "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc,
+               "operating_curve": operating,
+               "candidates": {f"S{r['subject']:03d}": r["candidates"] for r in results}}
+    (out / "report.json").write_text(json.dumps(summary, indent=2))
+    eprint(f"wrote {out / 'report.md'} and {out / 'report.html'}")
+    return 0

@@ -1,0 +1,104 @@
+"""``intentd train``: per-subject model selection (grouped block CV) and model artifact + JSON report.
+
+``--select grid`` (default) is the single-band SVM grid search (``daemon.offline.search``) with
+its options below; ``--select pipelines`` chooses among whole pipelines
+(``daemon.offline.candidates``, window ensemble and filter bank included) by nested block CV.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from daemon.config import load_config
+from daemon.core.model import save_model
+from daemon.offline.candidates import DEFAULT_PIPELINES
+from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
+from daemon.offline.search import SearchSpace
+from daemon.offline.training import train_selected, train_subject
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split(","))
+
+
+def _bands(text: str) -> tuple[tuple[float, float], ...]:
+    out = []
+    for item in text.split(","):
+        lo, hi = item.split("-")
+        out.append((float(lo), float(hi)))
+    return tuple(out)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_data_arguments(parser, default_runs="3,7")
+    parser.add_argument("--out", required=True, metavar="MODEL", help="model artifact to write (.npz)")
+    parser.add_argument("--report", metavar="JSON", help="search report (default MODEL.report.json)")
+    parser.add_argument("--select", choices=("grid", "pipelines"), default="grid",
+                        help="grid: the single-band SVM grid search (the options below); pipelines: nested "
+                             "block CV among whole pipelines (window ensemble and filter bank included)")
+    parser.add_argument("--pipeline-channels", default="sensorimotor",
+                        help="channel set of the candidate pipelines (--select pipelines): all, sensorimotor, regions")
+    d = SearchSpace()
+    parser.add_argument("--channel-sets", default=",".join(d.channel_sets),
+                        help="channel sets to search: all, sensorimotor, regions")
+    parser.add_argument("--windows", default=",".join(map(str, d.windows)), help="windows in samples")
+    parser.add_argument("--bands", default=",".join(f"{a:g}-{b:g}" for a, b in d.bands), help="bands LO-HI,...")
+    parser.add_argument("--shifts", default=",".join(f"{s:g}" for s in d.shifts),
+                        help="label-span shifts after the cue in s")
+    parser.add_argument("--C", dest="Cs", default=",".join(f"{c:g}" for c in d.Cs), help="SVM C values")
+    parser.add_argument("--gammas", default=",".join(f"{g:g}" for g in d.gammas),
+                        help="RBF gamma as multiples of 1/(n_features var X)")
+    parser.add_argument("--folds", type=int, default=d.folds, help="CV folds (blocks of trials)")
+    parser.add_argument("--stride", type=int, default=d.stride, help="window stride of the search")
+    parser.add_argument("--no-rest", action="store_true",
+                        help="binary model (no rest stage, study policy) even when the data has rest events")
+
+
+def space_of(args: argparse.Namespace) -> SearchSpace:
+    return SearchSpace(
+        channel_sets=tuple(args.channel_sets.split(",")),
+        windows=tuple(int(w) for w in args.windows.split(",")),
+        bands=_bands(args.bands),
+        shifts=_floats(args.shifts),
+        Cs=_floats(args.Cs),
+        gammas=_floats(args.gammas),
+        folds=args.folds,
+        stride=args.stride,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    engine = load_config(args.config).engine
+    recordings = load_inputs(args)
+    if args.labels == "mocap":
+        args.shifts = "0"  # mocap spans already start 1 s before the movement
+    eprint(f"training on {describe(recordings)} ({sum(r.n_samples for r in recordings)} samples)")
+    prov = {"dataset": args.dataset, "subject": recordings[0].subject, "source": describe(recordings),
+            "runs": args.runs if args.dataset == "eegmmidb" else None}
+    with threadpool_limits(1):
+        if args.select == "pipelines":
+            pipes = tuple(replace(p, channels=args.pipeline_channels) for p in DEFAULT_PIPELINES)
+            st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
+        else:
+            st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest)
+    model_id = save_model(st.result.model, args.out)
+    best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
+    report = {
+        "model": str(args.out), "model_id": model_id, "train_seconds": st.seconds,
+        "best": best, "n_windows": int(len(st.result.windows.y)),
+        "n_support_vectors": int(st.result.model.params.get("support_vectors", [[]]).shape[0])
+        if "support_vectors" in st.result.model.params else None,
+        ("grid" if args.select == "grid" else "candidates"): st.search.table(),
+        # issue 12: 3-class vs two stages (grouped CV) and the decision levels chosen by CV
+        **{k: st.result.model.provenance[k] for k in ("rest_structure_cv", "decision_search")
+           if k in st.result.model.provenance},
+    }
+    out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")
+    out.write_text(json.dumps(report, indent=2))
+    eprint(f"wrote {args.out} ({model_id[:19]}), best {best} in {st.seconds:.1f} s; report {out}")
+    return 0

@@ -1,0 +1,109 @@
+"""Evidence accumulation: commit once per intention (docs/decision.md).
+
+Per output sample with p(left | intention), p(right | intention) and p(rest) (0 for a model
+without a rest stage), two leaky (exponential) averages with a = exp(-1 / (tau_s * fs)):
+
+    side evidence  E <- a E + (1 - a) (1 - p_rest) log(p_right / p_left)
+    rest evidence  R <- a R + (1 - a) log(p_rest / (1 - p_rest))
+
+(probabilities clipped to [Q_MIN, 1 - Q_MIN]). Evidence older than a few tau ages out, and rest
+probability drains the side evidence (its new input is weighted by 1 - p_rest) and raises R.
+The side sign(E) commits when |E| >= ``commit`` and R <= ``rest_gate`` have held together for
+``dwell_s``, the side is armed and no commit happened in the last ``refractory_s``. A committed
+side re-arms only once |E| has fallen below ``reject`` (the rejection level) or E changed sign:
+one directive per rise. Abstentions (warm-up, bad windows, artifacts) carry no probability:
+both evidences decay toward 0 there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from daemon.core.decision.directive import Directive
+from daemon.core.decision.stage import DecisionOutput
+from daemon.core.decision.vocab import SIDES, Reason, Side
+
+Q_MIN = 1e-3  # log-odds bounded to +-6.9 nats: one overconfident window cannot commit alone
+
+
+def logit(p: np.ndarray | float) -> np.ndarray:
+    """log(p / (1 - p)) with p clipped to [Q_MIN, 1 - Q_MIN]."""
+    q = np.clip(np.asarray(p, dtype=np.float64), Q_MIN, 1.0 - Q_MIN)
+    return np.log(q) - np.log1p(-q)
+
+
+class EvidencePolicy:
+    """Leaky side and rest evidence with rejection/commit levels, rest gate, dwell and refractory.
+
+    Parameters
+    ----------
+    fs : float
+        Output rate (samples per second); times are counted in samples.
+    tau_s, reject, commit, rest_gate, dwell_s, refractory_s : float
+        See the module docstring; ``0 <= reject <= commit``.
+    """
+
+    def __init__(self, fs: float, tau_s: float, reject: float, commit: float, dwell_s: float,
+                 refractory_s: float, rest_gate: float = math.inf) -> None:
+        self.fs = fs
+        self.tau_s, self.reject, self.commit, self.rest_gate = tau_s, reject, commit, rest_gate
+        self.dwell_s, self.refractory_s = dwell_s, refractory_s
+        self.a = math.exp(-1.0 / (tau_s * fs))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all evidence (after a gap): nothing commits from data before it."""
+        self.e = 0.0  # signed side evidence: > 0 right, < 0 left
+        self.r = 0.0  # rest evidence
+        self.armed = [True, True]
+        self.rise: int | None = None  # sample count when |E| last rose above the rejection level
+        self.held: int | None = None  # sample count since which the commit condition holds
+        self.last_commit = -math.inf
+        self.n = 0
+
+    @property
+    def side(self) -> int:
+        return int(self.e > 0)
+
+    def step(self, p: np.ndarray | None, p_rest: float, abstain: Reason | None,
+             position: int, t: float | None) -> tuple[DecisionOutput, Directive | None]:
+        """One output sample: ``p`` = [p_left, p_right] given intention, or an abstention."""
+        self.n += 1
+        a = self.a
+        valid = abstain is None and p is not None
+        if valid:
+            z = float(logit(p[1]) - logit(p[0])) / 2.0
+            self.e = a * self.e + (1.0 - a) * (1.0 - p_rest) * z
+            self.r = a * self.r + (1.0 - a) * float(logit(p_rest))
+        else:
+            self.e *= a
+            self.r *= a
+        s, mag = self.side, abs(self.e)
+        if mag < self.reject:
+            self.rise = None
+            self.armed = [True, True]
+        else:
+            if self.rise is None:
+                self.rise = self.n
+            self.armed[1 - s] = True  # the other side re-arms when the sign flips
+        ready = mag >= self.commit and self.r <= self.rest_gate
+        self.held = (self.held or self.n) if ready else None
+        directive = None
+        if (valid and self.held is not None and self.armed[s]
+                and (self.n - self.held) / self.fs >= self.dwell_s
+                and (self.n - self.last_commit) / self.fs >= self.refractory_s):
+            self.armed[s] = False
+            self.last_commit = self.n
+            rise = self.rise if self.rise is not None else self.n
+            directive = Directive(SIDES[s], float(p[s]), mag, (self.n - rise) / self.fs, position, t=t)
+        if not valid:
+            return DecisionOutput(Side.NONE, abstain or Reason.INVALID_WINDOW, None, None, 0, 0), directive
+        if ready:
+            label, reason = SIDES[s], Reason.OK
+        elif mag < self.reject:
+            label, reason = Side.NONE, Reason.BELOW_THRESHOLD
+        else:
+            label, reason = Side.NONE, Reason.NO_MAJORITY
+        return DecisionOutput(label, reason, float(p[0]), float(p[1]), 0, 0), directive

@@ -1,0 +1,65 @@
+"""Decision stage: score threshold, queue of the last q accepted predictions, majority vote."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.core.decision.vocab import SIDES, Reason, Side
+
+
+@dataclass(frozen=True)
+class DecisionOutput:
+    label: Side
+    reason: Reason
+    p_left: float | None
+    p_right: float | None
+    votes_left: int
+    votes_right: int
+
+
+class DecisionStage:
+    """A prediction enters the queue only when max(p) > ``threshold``; the decision is the label
+    holding more than ``majority * queue`` votes of a queue of length ``queue``, else ``none``.
+
+    Abstentions (warm-up, invalid windows, artifacts) do not vote; :meth:`reset` (after a gap)
+    empties the queue so that no decision comes from data before the gap.
+    """
+
+    def __init__(self, threshold: float, queue: int, majority: float = 0.5) -> None:
+        self.threshold = threshold
+        self.q = queue
+        self.majority = majority
+        self._votes: deque[int] = deque(maxlen=queue)
+
+    def reset(self) -> None:
+        self._votes.clear()
+
+    @property
+    def votes(self) -> tuple[int, int]:
+        right = sum(self._votes)
+        return len(self._votes) - right, right
+
+    def _verdict(self, reason_if_none: Reason, p: np.ndarray | None) -> DecisionOutput:
+        n_left, n_right = self.votes
+        need = self.majority * self.q
+        label, reason = Side.NONE, Reason(reason_if_none)
+        if n_left > need:
+            label, reason = SIDES[0], Reason.OK
+        elif n_right > need:
+            label, reason = SIDES[1], Reason.OK
+        pl, pr = (None, None) if p is None else (float(p[0]), float(p[1]))
+        return DecisionOutput(label, reason, pl, pr, n_left, n_right)
+
+    def step(self, proba: np.ndarray | None, abstain: Reason | str | None = None) -> DecisionOutput:
+        """One prediction (``proba`` = [p_left, p_right]) or one abstention with its reason."""
+        if abstain is not None or proba is None:
+            n_left, n_right = self.votes
+            return DecisionOutput(Side.NONE, Reason(abstain or Reason.INVALID_WINDOW), None, None, n_left, n_right)
+        if float(np.max(proba)) > self.threshold:
+            self._votes.append(int(np.argmax(proba)))
+            return self._verdict(Reason.NO_MAJORITY, proba)
+        # Kept as published (issue 12): the old majority still answers "ok" below threshold.
+        return self._verdict(Reason.BELOW_THRESHOLD, proba)

@@ -1,0 +1,299 @@
+"""Fitting a model artifact from labelled recordings, through the live path's own math.
+
+Windows come from :func:`daemon.core.engine.batch_covariances` (the streaming DSP and incremental
+covariance fed whole recordings), every ``features.train_stride``-th sample: neighbouring
+windows share all but a few samples, so using every one multiplies training time and support
+vectors without adding information. A window is labelled by its newest sample.
+
+Labels 0/1 (left/right) give today's binary model. With rest windows (label 2, see
+:mod:`daemon.offline.labelling`) the model gets two stages on the same tangent vectors
+(:mod:`daemon.core.classifier.staged`): rest-vs-intention on all windows, left/right on the
+intention windows.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import metadata
+
+import numpy as np
+from pyriemann.geometry.mean import mean_riemann
+
+from daemon.config.engine import EngineConfig
+from daemon.core.classifier import Trained, fit_classifier
+from daemon.core.classifier.staged import rest_targets
+from daemon.core.engine import batch_covariances, features
+from daemon.core.features import TangentSpace
+from daemon.core.features.filterbank import TangentBank
+from daemon.core.model import Model, RestStage, with_id
+
+
+@dataclass(frozen=True)
+class LabelledData:
+    """One recording with per-sample labels (0 left, 1 right, 2 rest, -1 none) and trial ids (-1 none)."""
+
+    data: np.ndarray
+    sfreq: float
+    channels: Sequence[str]
+    labels: np.ndarray
+    trials: np.ndarray
+
+
+@dataclass
+class WindowSet:
+    covs: np.ndarray  # (K, n, n) regularised, or (K, n_branches, n, n) for a filter bank
+    y: np.ndarray  # (K,)
+    groups: np.ndarray  # (K,) trial ids, unique across recordings
+
+
+@dataclass
+class TrainResult:
+    model: Model
+    trained: Trained  # the left/right classifier
+    windows: WindowSet
+    rest: Trained | None = None  # the rest-vs-intention stage, when rest windows were given
+
+
+def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int | None = None) -> WindowSet:
+    """Labelled windows of several recordings (trial ids made unique across recordings)."""
+    stride = engine.features.train_stride if stride is None else stride
+    covs, ys, gs = [], [], []
+    offset = 0
+    for item in items:
+        c, idx = batch_covariances(item.data, item.sfreq, engine, stride=stride)
+        src = np.minimum(np.round(idx * item.sfreq / engine.dsp.sfreq).astype(np.int64), len(item.labels) - 1)
+        lab, tri = item.labels[src], item.trials[src]
+        keep = lab >= 0
+        covs.append(c[keep])
+        ys.append(lab[keep].astype(np.int64))
+        gs.append(tri[keep] + offset)
+        offset += int(item.trials.max(initial=-1)) + 1
+    n = len(items[0].channels)
+    stack = (len(engine.branches),) if len(engine.branches) > 1 else ()
+    return WindowSet(
+        np.concatenate(covs) if covs else np.zeros((0, *stack, n, n)),
+        np.concatenate(ys) if ys else np.zeros(0, np.int64),
+        np.concatenate(gs) if gs else np.zeros(0, np.int64),
+    )
+
+
+def library_versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("intentd", "numpy", "scipy", "scikit-learn", "pyriemann"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "unknown"
+    return out
+
+
+def training_reference(covs: np.ndarray) -> np.ndarray:
+    """Riemannian mean of the training covariances; per branch for filter-bank stacks
+    (K, n_branches, n, n) -> (n_branches, n, n)."""
+    if covs.ndim == 4:
+        return np.stack([mean_riemann(covs[:, k]) for k in range(covs.shape[1])])
+    return mean_riemann(covs)
+
+
+def fit_windows(
+    ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None
+) -> TrainResult:
+    """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
+
+    With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows and
+    the left/right classifier on the others.
+    """
+    classes = set(np.unique(ws.y).tolist())
+    if not {0, 1} <= classes or not classes <= {0, 1, 2}:
+        raise ValueError("training needs windows of both classes (left and right)")
+    with_rest = 2 in classes
+    if with_rest and engine.classifier.kind == "mdm":
+        raise ValueError("a rest stage needs a tangent-space classifier (not mdm)")
+    reference = training_reference(ws.covs)
+    tangent = TangentBank(reference) if ws.covs.ndim == 4 else TangentSpace(reference)
+    x, valid = features(ws.covs, engine.features.kind, tangent)
+    if not valid.all():
+        raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
+    lr = ws.y < 2
+    trained = fit_classifier(engine.classifier, x[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
+    rest = fit_classifier(engine.classifier, x, rest_targets(ws.y), ws.groups) if with_rest else None
+    prov = {
+        "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "n_windows": int(len(ws.y)),
+        "n_trials": int(len(np.unique(ws.groups))),
+        "versions": library_versions(),
+        **(provenance or {}),
+    }
+    stage = RestStage(engine.classifier.kind, rest.params) if rest is not None else None
+    model = with_id(Model(tuple(channels), engine, reference, engine.classifier.kind, trained.params, prov,
+                          rest=stage))
+    return TrainResult(model, trained, ws, rest)
+
+
+def fit_model(
+    items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None
+) -> TrainResult:
+    chans = list(items[0].channels)
+    for it in items[1:]:
+        if list(it.channels) != chans:
+            raise ValueError("all training recordings must have the same channels in the same order")
+    return fit_windows(windows_of(items, engine), chans, engine, provenance)
+
+
+def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0,
+                       rest_settle_s: float | None = None) -> LabelledData:
+    """A :class:`~daemon.datasets.Recording` labelled from its left/right events.
+
+    Parameters
+    ----------
+    recording : Recording
+    pre_s, post_s : float
+        Span of each trial relative to its cue (see :func:`daemon.offline.labelling.cue_labels`);
+        ``pre_s=-1, post_s=1`` shifts the span one second later.
+    rest_settle_s : float, optional
+        Also label clean rest from the recording's rest events (see ``cue_labels``).
+    """
+    from daemon.offline.labelling import cue_labels
+
+    labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, pre_s, post_s,
+                                rest_settle_s)
+    return LabelledData(recording.data, recording.sfreq, recording.channels, labels, trials)
+
+
+def calibration_blocks(item: LabelledData, n_blocks: int = 4) -> LabelledData:
+    """The same data with trial ids replaced by ids of blocks of consecutive trials.
+
+    The SVM's Platt calibration folds are grouped by these ids: with single trials shuffled
+    across folds the out-of-fold scores are dominated by slow drifts shared with neighbouring
+    trials and the fitted sigmoid can come out *inverted* (see
+    :func:`daemon.offline.search.grouped_folds`). Blocks are unions of whole trials.
+    """
+    from daemon.offline.search import trial_blocks
+
+    blocks = trial_blocks(item.trials, n_blocks)
+    return LabelledData(item.data, item.sfreq, item.channels, item.labels, blocks)
+
+
+@dataclass
+class SubjectTraining:
+    """A searched and fitted per-subject model: the fit, the search and the time it took."""
+
+    result: TrainResult
+    search: object  # daemon.offline.search.SearchResult
+    seconds: float
+
+
+def train_subject(
+    recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
+    rest: bool = True, policy_grid=None,
+) -> SubjectTraining:
+    """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training runs of one subject with left/right cue events.
+    base : EngineConfig
+        Settings that are not searched.
+    space : daemon.offline.search.SearchSpace, optional
+    provenance : dict, optional
+        Extra provenance stored in the artifact (dataset, subject, runs).
+    progress : callable, optional
+        ``progress(what, done, total)``.
+    rest : bool
+        Learn a rest stage from the recordings' rest events (clean rest, see
+        :mod:`daemon.offline.labelling`) and choose the evidence policy's levels by CV
+        (:func:`daemon.offline.search.search_decision`). Without rest events the model is binary.
+    policy_grid : daemon.offline.search.PolicyGrid, optional
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from daemon.offline.labelling import REST_SETTLE_S
+    from daemon.offline.regions import CHANNEL_SETS, select
+    from daemon.offline.search import compare_rest_structures, search, search_decision
+
+    t0 = time.perf_counter()
+    found = search(recordings, base, space, progress=progress)
+    engine = found.engine(base)
+    shift = found.best.shift
+    recs = [select(r, CHANNEL_SETS[found.best.channels]) for r in recordings]
+    with_rest = rest and any(e.label == "rest" for r in recs for e in r.events)
+    settle = REST_SETTLE_S if with_rest else None
+    prov = {
+        "labelling": {"source": "cue", "pre_s": 0.0 - shift, "post_s": shift,
+                      **({"rest_settle_s": settle} if with_rest else {})},
+        "channel_set": found.best.channels,
+        "search": {
+            "best": found.table()[0],
+            "n_candidates": len(found.candidates),
+        },
+        **(provenance or {}),
+    }
+    with threadpool_limits(1):
+        if with_rest:
+            if progress:
+                progress("decision levels (out-of-fold)", 0, 1)
+            prov["rest_structure_cv"] = compare_rest_structures(recs, engine, shift)
+            ds = search_decision(recs, engine, shift, policy_grid)
+            engine = engine.model_copy(update={"decision": engine.decision.model_copy(
+                update={**ds.best.settings(), "cue_span_s": ds.cue_span})})
+            prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
+                                                "cv_false_directives_per_min": ds.best.false_per_min},
+                                       "curve": ds.curve(), "n_candidates": len(ds.candidates),
+                                       "cue_span_s": list(ds.cue_span),
+                                       "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
+                                                     for k, v in ds.cue_spans.items()]}
+            if progress:
+                progress("decision levels (out-of-fold)", 1, 1)
+        items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]
+        result = fit_model(items, engine, prov)
+    return SubjectTraining(result, found, time.perf_counter() - t0)
+
+
+def train_selected(
+    recordings: Sequence, base: EngineConfig, pipelines=None, provenance: dict | None = None, progress=None
+) -> SubjectTraining:
+    """Choose a whole pipeline by nested block CV, then fit it on all ``recordings``.
+
+    See :func:`daemon.offline.candidates.select_pipeline`. The model is trained on the cue
+    span (no label shift) with the C chosen by block CV on all training trials.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Training runs of one subject with left/right cue events.
+    base : EngineConfig
+        Settings that the pipelines do not set (order, regularisation, decision stage).
+    pipelines : sequence of Pipeline, optional
+        Candidates, simplest first (default ``candidates.DEFAULT_PIPELINES``).
+    provenance : dict, optional
+    progress : callable, optional
+        ``progress(what, done, total)``.
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from daemon.offline import candidates
+    from daemon.offline.regions import CHANNEL_SETS, select
+
+    t0 = time.perf_counter()
+    with threadpool_limits(1):
+        sel = candidates.select_pipeline(recordings, base, pipelines or candidates.DEFAULT_PIPELINES,
+                                         progress=progress)
+        p = sel.chosen.pipeline
+        engine = p.engine(base, C=sel.C)
+        recs = [select(r, CHANNEL_SETS[p.channels]) for r in recordings]
+        items = [calibration_blocks(labelled_from_cues(r)) for r in recs]
+        prov = {
+            "labelling": {"source": "cue", "pre_s": 0.0, "post_s": 0.0},
+            "channel_set": p.channels,
+            "selection": {"chosen": p.name, "pipeline": p.describe(), "C": sel.C, "candidates": sel.table()},
+            **(provenance or {}),
+        }
+        result = fit_model(items, engine, prov)
+    return SubjectTraining(result, sel, time.perf_counter() - t0)
