@@ -30,7 +30,7 @@ from daemon.core.model import ArtifactError, load_model, save_model
 from daemon.service.daemon import IntentService
 from tests.conftest import free_port
 from tests.hardening_fixtures import ROOT, router_process
-from tests.robot_fixtures import decision_json
+from tests.robot_fixtures import decision_json, directive_json
 from tests.tiny_model import CHANNELS, synthetic, tiny_model
 from tests.tls_certs import have_openssl, make_certs
 
@@ -200,11 +200,16 @@ def _attack_run(certs: Path, d: Path, acl: bool) -> dict:
             await asyncio.sleep(0.5)
             # Phase 1: no EEG, the daemon is alive; only the attacker "decides".
             evil = attacker.declare_publisher("intentd/s1/decision")
+            evil_directive = attacker.declare_publisher("intentd/s1/directive")
             for k in range(20):
                 evil.put(decision_json("left", time.time(), 10_000_000 + k, daemon=svc.daemon_id))
+                if k == 1:  # the forged commit that would move the arm, after a forged decision
+                    evil_directive.put(directive_json("left", time.time(), f"{k:032x}", daemon=svc.daemon_id,
+                                                      stream="s1"))
                 await asyncio.sleep(0.05)
             await asyncio.sleep(0.3)
             out["attack_accepted"] = adapter.sim.safety.accepted
+            out["attack_directives_accepted"] = adapter.sim.safety.directives_accepted
             out["attack_fetches"] = len(adapter.sim.fetches)
             # Phase 2: real EEG through the daemon: its decisions do reach the robot.
             pub = StreamPublisher(z["source"], "intentd", make_stream_info("s1", list(CHANNELS), 160.0))
@@ -216,6 +221,7 @@ def _attack_run(certs: Path, d: Path, acl: bool) -> dict:
             out["legit_accepted"] = adapter.sim.safety.accepted - out["attack_accepted"]
             pub.close()
             evil.undeclare()
+            evil_directive.undeclare()
             stop.set()
             await asyncio.gather(*tasks)
 
@@ -236,7 +242,8 @@ def _attack_run(certs: Path, d: Path, acl: bool) -> dict:
 def test_acl_only_the_daemon_decides_and_only_the_robot_listens(certs, tmp_path):
     on = _attack_run(certs, tmp_path / "on", acl=True)
     print("ACL_ON", json.dumps(on))
-    assert on["attack_accepted"] == 0 and on["attack_fetches"] == 0 and on["seen_attacker"] == 0
+    assert on["attack_accepted"] == 0 and on["attack_directives_accepted"] == 0
+    assert on["attack_fetches"] == 0 and on["seen_attacker"] == 0
     assert on["seen_daemon"] == 20 and on["legit_accepted"] == 20
     assert on["stolen"] == 0  # a source may not subscribe to decisions
 
@@ -246,7 +253,8 @@ def test_without_the_acl_the_same_attack_gets_through(certs, tmp_path):
     off = _attack_run(certs, tmp_path / "off", acl=False)
     print("ACL_OFF", json.dumps(off))
     assert off["seen_attacker"] == 20 and off["attack_accepted"] == 20 and off["stolen"] > 0
-    assert off["attack_fetches"] >= 1  # the forged "left" decisions moved the arm
+    assert off["attack_directives_accepted"] == 1  # the forged "left" directive ...
+    assert off["attack_fetches"] >= 1  # ... moved the arm
 
 
 def test_tls_refuses_foreign_certificates_and_plain_tcp(certs, tmp_path):

@@ -73,7 +73,7 @@ def test_ignore_policy_keeps_the_first_side():
     feed(sim, "right", 1.0)
     feed(sim, "left", 0.5)
     assert sim.task.side == "right"
-    assert sim.decisions["ignored_busy"] > 0
+    assert sim.directives["ignored_busy"] > 0
     feed(sim, "none", 40.0, stop=lambda s: bool(s.fetches) and s.fetches[-1].t_done is not None)
     assert sim.fetches[-1].side == "right" and sim.fetches[-1].outcome == "delivered"
 
@@ -83,7 +83,7 @@ def test_no_retarget_after_grasp():
     feed(sim, "right", 1.0)
     feed(sim, "none", 20.0, stop=lambda s: s.task.phase == "lift")
     feed(sim, "left", 0.3)
-    assert sim.task.side == "right" and sim.decisions["ignored_busy"] > 0
+    assert sim.task.side == "right" and sim.directives["ignored_busy"] > 0
 
 
 @pytest.mark.parametrize("joint", [0, 3, 6])
