@@ -35,12 +35,11 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daemon.bus import open_session  # noqa: E402
+from daemon.bus import free_port, open_session  # noqa: E402
 from daemon.bus.session import RECONNECT_RETRY  # noqa: E402
 from daemon.config import BusConfig  # noqa: E402
 from daemon.core.model import save_model  # noqa: E402
 from tests.hardening_fixtures import start_router, stop_router  # noqa: E402
-from tests.robot_fixtures import free_port  # noqa: E402
 from tests.tiny_model import tiny_model  # noqa: E402
 
 CHANNELS = ("C3", "C4", "CZ", "PZ")

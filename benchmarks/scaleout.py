@@ -42,12 +42,11 @@ sys.path.insert(0, str(ROOT))
 
 from adapters.robot.adapter import RobotAdapter  # noqa: E402
 from adapters.sources.publisher import StreamPublisher, make_stream_info  # noqa: E402
-from daemon.bus import open_session  # noqa: E402
+from daemon.bus import free_port, open_session  # noqa: E402
 from daemon.config import BusConfig, IntentdConfig, RobotConfig  # noqa: E402
 from daemon.core.model import save_model  # noqa: E402
 from daemon.service.assignment import assign, shares  # noqa: E402
 from tests.hardening_fixtures import start_router, stop_router  # noqa: E402
-from tests.robot_fixtures import free_port  # noqa: E402
 from tests.tiny_model import synthetic, tiny_model  # noqa: E402
 
 SFREQ = 160.0

@@ -21,7 +21,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -36,16 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from adapters.sources.publisher import StreamPublisher, make_stream_info  # noqa: E402
-from daemon.bus import open_session  # noqa: E402
+from daemon.bus import free_port, open_session  # noqa: E402
 from daemon.config import BusConfig  # noqa: E402
 
 SFREQ = 160.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_kb(pid: int) -> int:

@@ -10,6 +10,9 @@ import pytest
 
 from tests.conftest import osmesa_missing
 
+# A 60 s real-time run of the whole system: alone on the machine (the serial phase).
+pytestmark = pytest.mark.serial
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

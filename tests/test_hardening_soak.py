@@ -15,6 +15,7 @@ import pytest
 from tests.hardening_fixtures import ROOT
 
 
+@pytest.mark.serial
 @pytest.mark.slow
 def test_soak_two_minutes_four_streams():
     proc = subprocess.run([sys.executable, "benchmarks/soak.py", "--seconds", "120", "--streams", "4"],

@@ -16,11 +16,16 @@ HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.e
 
 
 # Run 11 of each subject, chance 0.5. Measured 2026-12-15 (this test prints them): sample
-# accuracy 0.700 / 0.699 / 0.496 / 0.684 and decision accuracy 0.60 / 0.80 / 0.53 / 0.73 (15
-# trials; one trial is 0.067). The floors sit a few points under, so a regression fails; S003
-# is at chance and its floor says only that it is not worse.
+# accuracy 0.701 / 0.702 / 0.481 / 0.684 (15 trials). The floors sit a few points under, so a
+# regression fails; S003 is at chance and its floor says only that it is not worse.
 SAMPLE_FLOOR = {1: 0.65, 2: 0.65, 3: 0.45, 4: 0.63}
-DECISION_FLOOR = {1: 0.5, 2: 0.7, 3: 0.4, 4: 0.6}
+# The default model has a rest stage and the evidence policy (issue 12): false directives per
+# minute of clean rest, measured 1.8 / 1.9 / 0.0 / 7.6 (docs/offline.md). Today's binary models
+# (`--no-rest`, study policy) make 21.8 / 15.2 / 7.3 / 24.8: each ceiling sits between the two,
+# so a rest stage that stops working fails. (The per-trial majority `decision_accuracy` of the
+# per-sample labels is printed, not asserted: under the evidence policy the label stays `none`
+# between commits, so it no longer measures the directives; `directive_accuracy` does.)
+FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 12.0}
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
@@ -68,12 +73,15 @@ def full_grid_runs(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.realdata
+@pytest.mark.serial  # two training processes of its own, one per core
 @pytest.mark.parametrize("subject", [1, 2, 3, 4])
 def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     if not HAVE[subject]:
         pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
     summary = full_grid_runs[subject].result()
     check(summary)
-    print(f"S{subject:03d}", json.dumps({k: summary[k] for k in ("sample_accuracy", "decision_accuracy")}))
+    print(f"S{subject:03d}", json.dumps({k: summary[k] for k in (
+        "sample_accuracy", "decision_accuracy", "directive_accuracy", "false_directives_per_min")}))
+    assert summary["mode"] == "self-paced" and summary["policy"] == "evidence"
     assert summary["sample_accuracy"] > SAMPLE_FLOOR[subject]
-    assert summary["decision_accuracy"] >= DECISION_FLOOR[subject]
+    assert summary["false_directives_per_min"] <= FALSE_CEILING[subject]

@@ -11,6 +11,7 @@ import pytest
 from tests.hardening_fixtures import ROOT
 
 
+@pytest.mark.serial
 @pytest.mark.slow
 def test_three_daemons_share_streams_fail_over_and_rejoin():
     proc = subprocess.run([sys.executable, "benchmarks/scaleout.py", "--streams", "9", "--after-s", "5"],

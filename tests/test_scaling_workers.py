@@ -25,6 +25,7 @@ from tests.tiny_model import CHANNELS, synthetic, tiny_model
 STREAMS = [f"w{i}" for i in range(6)]
 
 
+@pytest.mark.serial
 @pytest.mark.slow
 def test_workers_join_the_membership_and_split_the_streams(tmp_path):
     save_model(tiny_model(), tmp_path / "tiny.npz")

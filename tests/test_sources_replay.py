@@ -101,6 +101,7 @@ def timing_errors_ms(chunks: list) -> tuple[np.ndarray, float]:
 
 @needs_data
 @pytest.mark.realdata
+@pytest.mark.serial  # the 5 ms pacing bound wants a quiet core
 def test_replay_keeps_original_timing_and_every_sample(endpoint: str) -> None:
     (run3,) = load_eegmmidb(1, [3], DATA)
     rec = run3.crop(640, 1360)  # 4.5 s holding the T2 (right) at 672 and the T0 (rest) at 1328
