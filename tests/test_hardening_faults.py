@@ -378,7 +378,10 @@ def test_robot_control_fault_stops_smoothly_and_is_reported(monkeypatch):
             while time.monotonic() < t_end and not (until and until()):
                 seq += 16
                 pub.put(decision_json(label, time.time(), seq))
-                if seq == 16 and label != "none":
+                # After the first decision (a real daemon decides for >= 2 s before it commits):
+                # sent together on separate keys, the directive could reach a robot with no
+                # decision yet, halted, and be ignored.
+                if seq == 32 and label != "none":
                     directives.put(directive_json(label, time.time(), "1" * 32))
                 await asyncio.sleep(0.1)
 

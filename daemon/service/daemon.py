@@ -30,6 +30,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import zenoh
 from threadpoolctl import threadpool_limits
@@ -61,6 +62,7 @@ from daemon.wire.keys import (
 )
 
 log = logging.getLogger("intentd.service")
+_M = TypeVar("_M", StreamInfo, Marker)
 JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_PENDING_BYTES = 64 << 20  # per stream, besides service.queue_chunks
 BACKLOG_PER_QUEUE = 4  # samples in flight to the loop: this many times service.queue_chunks
@@ -239,28 +241,38 @@ class IntentService:
         log.info("stream %s appeared (%s)", stream, model.model_id[:19] if model else reason)
         return slot
 
-    def _on_info(self, item: Received) -> None:
+    def _routed(self, item: Received, kind: type[_M], counter: str, what: str) -> tuple[StreamSlot, _M] | None:
+        """A put on a served stream's key, decoded as ``kind``; None when it is not ours. A
+        message that does not decode is counted on its stream (``<counter>_<error kind>``) and
+        kept as the stream's ``last_rejection``: ``what`` names it for the operator."""
         stream = stream_of(item.key, self.cfg.bus.prefix)
         if stream is None or item.kind != "put":
             self.unroutable += stream is None
-            return
+            return None
         slot = self._slot(stream)
         if slot is None:
-            return
-        sess = slot.session
+            return None
         try:
-            info = decode_json(item.payload, StreamInfo)
+            return slot, decode_json(item.payload, kind)
         except WireError as exc:
-            sess.reject(f"info_{exc.kind}")
-            sess.last_rejection = f"stream description refused: {exc}"
+            sess = slot.session
+            sess.reject(f"{counter}_{exc.kind}")
+            sess.last_rejection = f"{what} refused: {exc}"
             log.warning("%s: %s", stream, sess.last_rejection)
+            return None
+
+    def _on_info(self, item: Received) -> None:
+        routed = self._routed(item, StreamInfo, "info", "stream description")
+        if routed is None:
             return
-        if info.stream != stream:
+        slot, info = routed
+        sess = slot.session
+        if info.stream != sess.stream:
             sess.reject("info_value")
             sess.last_rejection = f"description names stream {info.stream!r} but came on {item.key}"
             return
         if info.subject and sess.model is None:
-            model, reason = self.models.resolve(stream, info.subject)
+            model, reason = self.models.resolve(sess.stream, info.subject)
             if model is not None:
                 sess.set_model(model)
         sess.on_info(info)
@@ -268,25 +280,15 @@ class IntentService:
 
     def _on_marker(self, item: Received) -> None:
         """Cued mode: a go/left/right marker of a served stream becomes ``engine.cue(label, t)``."""
-        if self.cfg.engine.decision.mode != "cued" or item.kind != "put":
+        if self.cfg.engine.decision.mode != "cued":
             return
-        stream = stream_of(item.key, self.cfg.bus.prefix)
-        if stream is None:
-            self.unroutable += 1
+        routed = self._routed(item, Marker, "marker", "marker")
+        if routed is None:
             return
-        slot = self._slot(stream)
-        if slot is None:
-            return
-        sess = slot.session
-        try:
-            marker = decode_json(item.payload, Marker)
-        except WireError as exc:
-            sess.reject(f"marker_{exc.kind}")
-            sess.last_rejection = f"marker refused: {exc}"
-            return
+        slot, marker = routed
         kind = cue_kind(marker.label)
         if kind is not None and kind.value in self.cfg.service.cue_markers:
-            sess.on_marker(marker)
+            slot.session.on_marker(marker)
 
     def _on_eeg(self, item: Received) -> None:
         stream = stream_of(item.key, self.cfg.bus.prefix)
