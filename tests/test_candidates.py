@@ -7,30 +7,14 @@ import pytest
 
 from daemon.config import parse_config
 from daemon.core.engine import StreamEngine
-from daemon.datasets import Event, Recording
 from daemon.offline import candidates as cd
 from daemon.offline.training import train_selected
+from tests.tiny_model import SEARCH_CHANNELS, cued_run
 
 FS = 160.0
-CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
+CHANNELS = SEARCH_CHANNELS
 NARROW = cd.Pipeline("ts_20-40", "all", ((20.0, 40.0),))
 WIDE = cd.Pipeline("fb_2", "all", ((8.0, 12.0), (20.0, 40.0)))
-
-
-def synthetic_run(n_trials: int = 16, seed: int = 0) -> Recording:
-    """4 s trials after 4 s rest; a 10 Hz rhythm on C4 (left) or C3 (right), random order."""
-    rng = np.random.default_rng(seed)
-    trial, rest = int(4 * FS), int(4 * FS)
-    total = n_trials * (trial + rest) + rest
-    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
-    t = np.arange(total) / FS
-    sides = rng.permutation([0, 1] * (n_trials // 2))
-    events = []
-    for k, side in enumerate(sides):
-        a = rest + k * (trial + rest)
-        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
-        events.append(Event(a, trial, "left" if side == 0 else "right"))
-    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
 
 
 def scored(name: str, folds: tuple[float, ...]) -> cd.Scored:
@@ -62,7 +46,7 @@ def test_pipeline_engine_runs_the_bank_and_validates_options():
 def test_selection_reads_only_the_training_recordings_and_finds_the_rhythm(monkeypatch):
     """Every covariance the selection and the final fit compute comes from the recordings
     passed in (the training runs): a held-out run cannot take part in any choice."""
-    train = [synthetic_run(seed=3), synthetic_run(seed=4)]
+    train = [cued_run(seed=3), cued_run(seed=4)]
     seen: set[str] = set()
     real = cd.all_windows
 
@@ -83,7 +67,7 @@ def test_selection_reads_only_the_training_recordings_and_finds_the_rhythm(monke
     model = st.result.model
     assert model.engine.branches == WIDE.engine(parse_config({}, {}).engine).branches
     assert model.provenance["selection"]["chosen"] == "fb_2"
-    test = synthetic_run(seed=5)
+    test = cued_run(seed=5)
     proba = StreamEngine(model, FS).process(test.data).proba
     ok = np.isfinite(proba[:, 0])
     assert ok.sum() > 0.9 * len(proba)

@@ -15,29 +15,14 @@ from daemon.offline.search import (
     window_labels,
     with_dsp,
 )
+from tests.tiny_model import SEARCH_CHANNELS, cued_run
 
 FS = 160.0
-CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
-
-
-def synthetic_run(n_trials: int = 16, seed: int = 0) -> Recording:
-    """4 s trials after 4 s rest; a 10 Hz rhythm on C4 (left) or C3 (right), random order."""
-    rng = np.random.default_rng(seed)
-    trial, rest = int(4 * FS), int(4 * FS)
-    total = n_trials * (trial + rest) + rest
-    x = rng.standard_normal((total, len(CHANNELS))) * 5.0
-    t = np.arange(total) / FS
-    sides = rng.permutation([0, 1] * (n_trials // 2))
-    events = []
-    for k, side in enumerate(sides):
-        a = rest + k * (trial + rest)
-        x[a : a + trial, CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
-        events.append(Event(a, trial, "left" if side == 0 else "right"))
-    return Recording(x, FS, CHANNELS, events, "S000", f"synthetic:{seed}")
+CHANNELS = SEARCH_CHANNELS
 
 
 def test_folds_hold_out_whole_trials_and_no_shared_samples() -> None:
-    recs = [synthetic_run(seed=1), synthetic_run(seed=2)]
+    recs = [cued_run(seed=1), cued_run(seed=2)]
     engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
     w = all_windows(recs, engine, stride=8)
     ys, gs = window_labels(recs, w, 0.0, 0.0)
@@ -68,7 +53,7 @@ def test_folds_hold_out_whole_trials_and_no_shared_samples() -> None:
 
 
 def test_search_finds_the_informative_band() -> None:
-    recs = [synthetic_run(seed=3), synthetic_run(seed=4)]
+    recs = [cued_run(seed=3), cued_run(seed=4)]
     space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((8.0, 30.0), (20.0, 40.0)),
                         shifts=(0.5,), Cs=(1.0,), gammas=(0.3,), study_point=False, folds=4, stride=16)
     result = search(recs, parse_config({}, {}).engine, space)
@@ -88,7 +73,7 @@ def with_rest(rec: Recording) -> Recording:
 def test_decision_search_holds_out_every_window_once_and_finds_working_levels() -> None:
     from daemon.offline.search import PolicyGrid, all_windows, out_of_fold, search_decision
 
-    recs = [with_rest(synthetic_run(n_trials=12, seed=5)), with_rest(synthetic_run(n_trials=12, seed=6))]
+    recs = [with_rest(cued_run(n_trials=12, seed=5)), with_rest(cued_run(n_trials=12, seed=6))]
     engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
     oof = out_of_fold(recs, engine, shift=0.5, folds=3, stride=8)
     # Only the given (training) recordings are seen, and each of their windows is held out once.

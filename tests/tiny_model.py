@@ -51,6 +51,25 @@ def lateralised_recording(seed: int, channels, n_trials: int = 12, sfreq: float 
     return Recording(x, sfreq, channels, events, "S000", f"synthetic:{seed}")
 
 
+SEARCH_CHANNELS = ["FC3", "FCz", "FC4", "C3", "Cz", "C4", "CP3", "CPz", "CP4"]
+
+
+def cued_run(n_trials: int = 16, seed: int = 0) -> Recording:
+    """4 s trials after 4 s rest; a 10 Hz rhythm on C4 (left) or C3 (right), random order."""
+    rng = np.random.default_rng(seed)
+    trial, rest = int(4 * 160.0), int(4 * 160.0)
+    total = n_trials * (trial + rest) + rest
+    x = rng.standard_normal((total, len(SEARCH_CHANNELS))) * 5.0
+    t = np.arange(total) / 160.0
+    sides = rng.permutation([0, 1] * (n_trials // 2))
+    events = []
+    for k, side in enumerate(sides):
+        a = rest + k * (trial + rest)
+        x[a : a + trial, SEARCH_CHANNELS.index("C4" if side == 0 else "C3")] += 15 * np.sin(2 * np.pi * 10 * t[a : a + trial])
+        events.append(Event(a, trial, "left" if side == 0 else "right"))
+    return Recording(x, 160.0, SEARCH_CHANNELS, events, "S000", f"synthetic:{seed}")
+
+
 @lru_cache(maxsize=4)
 def tiny_model(kind: str = "svm", channels: tuple[str, ...] = CHANNELS) -> Model:
     engine = parse_config({"engine": {"features": {"train_stride": 8}, "classifier": {"kind": kind}}}, {}).engine

@@ -317,6 +317,24 @@ class DecisionSearch:
                  "false_directives_per_min": c.false_per_min} for c in sorted(pts, key=lambda c: c.commit)]
 
 
+def labelled_windows(recordings: Sequence, engine: EngineConfig, stride: int, shift: float,
+                     settle_s: float) -> tuple[Windows, np.ndarray, np.ndarray]:
+    """Every ``stride``-th window of ``recordings`` with its label (0 left, 1 right, 2 clean rest,
+    -1 none; :func:`~daemon.offline.labelling.cue_labels`) and its trial (or rest period) number,
+    counted across the recordings (-1 for unlabelled windows)."""
+    w = all_windows(recordings, engine, stride)
+    y = np.full(len(w.sample), -1, dtype=np.int64)
+    g = np.full(len(w.sample), -1, dtype=np.int64)
+    offset = 0
+    for k, rec in enumerate(recordings):
+        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
+        m = w.recording == k
+        y[m] = lab[w.sample[m]]
+        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
+        offset += int(tri.max(initial=-1)) + 1
+    return w, y, g
+
+
 @dataclass
 class OutOfFold:
     """Out-of-fold [p_left, p_right, p_rest] of every ``stride``-th window, in time order, per
@@ -338,16 +356,7 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
     from daemon.core.classifier.staged import TwoStageEvaluator
     from daemon.offline.training import WindowSet, fit_windows
 
-    w = all_windows(recordings, engine, stride)
-    y = np.full(len(w.sample), -1, dtype=np.int64)
-    g = np.full(len(w.sample), -1, dtype=np.int64)
-    offset = 0
-    for k, rec in enumerate(recordings):
-        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
-        m = w.recording == k
-        y[m] = lab[w.sample[m]]
-        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
-        offset += int(tri.max(initial=-1)) + 1
+    w, y, g = labelled_windows(recordings, engine, stride, shift, settle_s)
     blocks = trial_blocks(g, folds)
     # Unlabelled windows belong to the block of the labelled window before them (after: at the start).
     lab_idx = np.flatnonzero(blocks >= 0)
@@ -460,16 +469,7 @@ def compare_rest_structures(recordings: Sequence, engine: EngineConfig, shift: f
     """
     from sklearn.metrics import balanced_accuracy_score
 
-    w = all_windows(recordings, engine, stride)
-    y = np.full(len(w.sample), -1, dtype=np.int64)
-    g = np.full(len(w.sample), -1, dtype=np.int64)
-    offset = 0
-    for k, rec in enumerate(recordings):
-        lab, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
-        m = w.recording == k
-        y[m] = lab[w.sample[m]]
-        g[m] = np.where(tri[w.sample[m]] >= 0, tri[w.sample[m]] + offset, -1)
-        offset += int(tri.max(initial=-1)) + 1
+    w, y, g = labelled_windows(recordings, engine, stride, shift, settle_s)
     keep = y >= 0
     covs, y, g = w.covs[keep], y[keep], g[keep]
     x, _ = features(covs, "tangent", TangentSpace(mean_riemann(covs)))
