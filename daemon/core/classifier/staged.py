@@ -13,21 +13,11 @@ wire's decision requires); the unconditional p(left) is (1 - p_rest) * p_left.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from daemon.core.classifier.base import Evaluator, Trained
+from daemon.core.classifier.base import Evaluator
 
 REST_LABEL, INTENT_LABEL = 1, 0  # the rest stage's classes
-
-
-@dataclass
-class StagedTrained:
-    """Both fitted stages (estimators for equality tests, params for the artifact)."""
-
-    intent: Trained
-    rest: Trained
 
 
 class TwoStageEvaluator:
