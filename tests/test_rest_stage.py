@@ -19,9 +19,13 @@ from tests.tiny_model import CHANNELS
 FS = 160.0
 
 
-def rest_recording(n_trials: int = 16, seed: int = 0) -> LabelledData:
-    """3 s left/right trials (a 10 Hz rhythm on channel 1 or 0) after 4 s of rest (channels 2-3
-    carry a rest rhythm), labelled with clean rest."""
+def rest_events(n_trials: int = 16, seed: int = 0, rest_hz: float = 11.0, mimic: bool = False
+                ) -> tuple[np.ndarray, list]:
+    """3 s left/right trials (a 10 Hz rhythm on channel 1 or 0) after 4 s of rest (channel 2
+    carries a ``rest_hz`` rhythm): samples and events (rest, then the trial's side).
+
+    ``mimic``: each rest period also carries a trial's 10 Hz rhythm on a random side, so only
+    the ``rest_hz`` rhythm tells rest from intention."""
     rng = np.random.default_rng(seed)
     trial, rest = int(3 * FS), int(4 * FS)
     total = n_trials * (trial + rest) + rest
@@ -31,10 +35,18 @@ def rest_recording(n_trials: int = 16, seed: int = 0) -> LabelledData:
     for k in range(n_trials):
         r0 = k * (trial + rest)
         a = r0 + rest
-        x[r0:a, 2] += 10 * np.sin(2 * np.pi * 11 * t[r0:a])
+        x[r0:a, 2] += 10 * np.sin(2 * np.pi * rest_hz * t[r0:a])
+        if mimic:
+            x[r0:a, int(rng.integers(2))] += 12 * np.sin(2 * np.pi * 10 * t[r0:a])
         x[a : a + trial, 1 - k % 2] += 12 * np.sin(2 * np.pi * 10 * t[a : a + trial])
         events += [Event(r0, rest, "rest"), Event(a, trial, ("left", "right")[k % 2])]
-    labels, trials = cue_labels(total, events, FS, 0.0, 0.0, rest_settle_s=2.0)
+    return x, events
+
+
+def rest_recording(n_trials: int = 16, seed: int = 0, rest_hz: float = 11.0) -> LabelledData:
+    """:func:`rest_events` labelled with clean rest."""
+    x, events = rest_events(n_trials, seed, rest_hz)
+    labels, trials = cue_labels(len(x), events, FS, 0.0, 0.0, rest_settle_s=2.0)
     return LabelledData(x, FS, CHANNELS, labels, trials)
 
 
@@ -111,3 +123,81 @@ def test_rest_stage_round_trips_and_old_binary_files_load(tmp_path):
     # a binary model saved before rest stages existed still loads (and verifies) as binary
     old = load_model("tests/data/binary_svm_v1.npz")
     assert old.rest is None and old.model_id.startswith("sha256:")
+
+
+# -- a rest stage with a band of its own (dsp.rest_band) ------------------------------------------
+
+REST_HZ, REST_BAND = 25.0, (20.0, 32.0)  # the rest rhythm lies outside the left/right band (5-15 Hz)
+
+
+@lru_cache(maxsize=1)
+def rest_band_model():
+    engine = parse_config({"engine": {"features": {"train_stride": 8}, "dsp": {"rest_band": list(REST_BAND)}}},
+                          {}).engine
+    return fit_model([rest_recording(rest_hz=REST_HZ)], engine, {"dataset": "synthetic-test"})
+
+
+def test_rest_band_stages_stream_their_estimators_on_their_own_branches():
+    from daemon.core.engine import batch_covariances, make_tangent
+
+    res = rest_band_model()
+    m = res.model
+    assert m.engine.branches == (((5.0, 15.0), 320), (REST_BAND, 320)) and m.engine.stage_branches == ((0,), (1,))
+    d = m.n_channels * (m.n_channels + 1) // 2
+    data = rest_recording(n_trials=4, seed=5, rest_hz=REST_HZ).data
+    eng = StreamEngine(m, FS)
+    outs = [eng.process(data[a : a + 16]) for a in range(0, len(data), 16)]
+    p = np.concatenate([o.proba for o in outs])
+    p_rest = np.concatenate([o.p_rest for o in outs])
+    covs, idx = batch_covariances(data, FS, m.engine)
+    x, _ = features(covs, "tangent", make_tangent(m))
+    assert x.shape[1] == 2 * d
+    np.testing.assert_allclose(p[idx], res.trained.estimator.predict_proba(x[:, :d]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(p_rest[idx], res.rest.estimator.predict_proba(x[:, d:])[:, 1], rtol=0, atol=1e-9)
+    # Only the rest band sees the rest rhythm: the stage learned it there.
+    xs, _ = features(res.windows.covs, "tangent", make_tangent(m))
+    pr = res.rest.estimator.predict_proba(xs[:, d:])[:, 1]
+    y = res.windows.y
+    assert pr[y == 2].mean() > 0.7 > 0.3 > pr[y < 2].mean()
+
+
+def test_rest_band_model_round_trips_and_is_validated(tmp_path):
+    m = rest_band_model().model
+    save_model(m, tmp_path / "r.npz")
+    back = load_model(tmp_path / "r.npz")
+    assert back.engine.dsp.rest_band == REST_BAND and back.model_id == m.model_id
+    # the left/right parameters must fit the left/right branch alone
+    swapped = with_id(type(m)(m.channels, m.engine, m.reference, m.classifier, m.params, m.provenance, "",
+                              RestStage("svm", rest_model().model.rest.params)))
+    save_model(swapped, tmp_path / "ok.npz")  # same width (one branch each): accepted
+    wide = {**m.params, "support_vectors": np.hstack([m.params["support_vectors"]] * 2)}
+    with pytest.raises(ArtifactError, match="do not fit"):
+        save_model(with_id(type(m)(m.channels, m.engine, m.reference, m.classifier, wide, m.provenance, "",
+                                   m.rest)), tmp_path / "w.npz")
+    # a rest band without a rest stage is refused
+    with pytest.raises(ArtifactError, match="rest_band"):
+        save_model(with_id(type(m)(m.channels, m.engine, m.reference, m.classifier, m.params, m.provenance, "")),
+                   tmp_path / "n.npz")
+
+
+def test_rest_band_must_be_a_band_of_its_own():
+    from daemon.config.engine import DspConfig
+
+    with pytest.raises(ValueError, match="rest_band"):
+        DspConfig(band=(5.0, 15.0), rest_band=(5.0, 15.0))
+    assert DspConfig(rest_band=(8.0, 30.0)).bands == ((5.0, 15.0), (8.0, 30.0))
+
+
+def test_choose_rest_band_takes_the_band_that_carries_rest():
+    from daemon.datasets import Recording
+    from daemon.offline.search import choose_rest_band
+
+    recs = []
+    for seed in (1, 2):
+        x, events = rest_events(n_trials=8, seed=seed, rest_hz=REST_HZ, mimic=True)
+        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
+    engine = parse_config({}, {}).engine
+    got = choose_rest_band(recs, engine, 0.0, bands=(None, REST_BAND))
+    auc = {b: float(np.mean(a)) for b, a in got.fold_auc.items()}
+    assert got.band == REST_BAND, auc
+    assert auc[REST_BAND] > 0.85 and auc[None] < 0.75

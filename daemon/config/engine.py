@@ -19,18 +19,29 @@ class DspConfig(Section):
         (), max_length=16,
         description="filter bank: band edges of each branch, features concatenated (empty: the single band)",
     )
+    rest_band: tuple[float, float] | None = Field(
+        None, description="band of the rest stage's own branch (models with a rest stage; chosen by CV at "
+        "training); null: the rest stage reads the left/right classifier's features",
+    )
 
     @model_validator(mode="after")
     def _band_ok(self) -> DspConfig:
-        for lo, hi in (self.band, *self.bank):
+        for lo, hi in (self.band, *self.bank, *((self.rest_band,) if self.rest_band else ())):
             if not 0 < lo < hi < self.sfreq / 2:
                 raise ValueError(f"band ({lo}, {hi}) must satisfy 0 < low < high < sfreq/2 = {self.sfreq / 2}")
+        if self.rest_band is not None and tuple(self.rest_band) in self.intent_bands:
+            raise ValueError(f"rest_band {self.rest_band} is a band of the left/right features already (use null)")
         return self
 
     @property
+    def intent_bands(self) -> tuple[tuple[float, float], ...]:
+        """The bands of the left/right classifier's branches: ``bank``, or the single ``band``."""
+        return tuple(tuple(b) for b in self.bank) or (tuple(self.band),)
+
+    @property
     def bands(self) -> tuple[tuple[float, float], ...]:
-        """The bands of the branches: ``bank``, or the single ``band``."""
-        return tuple(self.bank) or (tuple(self.band),)
+        """The bands of all branches: the left/right classifier's, then ``rest_band`` when set."""
+        return self.intent_bands + ((tuple(self.rest_band),) if self.rest_band is not None else ())
 
 
 class FeatureConfig(Section):
@@ -111,8 +122,14 @@ class DecisionConfig(Section):
         None, description="cued mode: span after each cue (s) whose evidence answers it; "
         "null: the model's (CV at training), else [0.5, 2.0]"
     )
+    cue_rule: Literal["mean_log_odds", "vote"] | None = Field(
+        None, description="cued mode, evidence policy: answer with the sign of the span's mean "
+        "log(p_right/p_left), or the side most of its samples favour (vote); null: the model's (CV at training), "
+        "else mean_log_odds"
+    )
     cue_reject: float = Field(
-        0.0, ge=0, le=10, description="cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this"
+        0.0, ge=0, le=10, description="cued mode, evidence policy: answer none when the rule's evidence "
+        "(|mean log(p_right/p_left)|, or the vote's margin |2 f_right - 1|) is below this"
     )
 
     @model_validator(mode="after")
@@ -139,6 +156,17 @@ class EngineConfig(Section):
         """(band, window) of each branch of the filter bank, bands outer: one branch unless
         ``dsp.bank`` or ``features.ensemble`` is set."""
         return tuple((b, w) for b in self.dsp.bands for w in self.features.windows)
+
+    @property
+    def stage_branches(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Indices in :attr:`branches` read by the left/right classifier and by the rest stage:
+        all branches for both, unless ``dsp.rest_band`` gives the rest stage branches of its own."""
+        every = tuple(range(len(self.branches)))
+        rest = self.dsp.rest_band
+        if rest is None:
+            return every, every
+        own = tuple(i for i, (b, _) in enumerate(self.branches) if tuple(b) == tuple(rest))
+        return tuple(i for i in every if i not in own), own
 
     @model_validator(mode="after")
     def _bank_ok(self) -> EngineConfig:

@@ -29,7 +29,12 @@ from daemon.core.features import (
     ridge,
     upper,
 )
-from daemon.core.features.filterbank import CovarianceBank, TangentBank, branch_sources
+from daemon.core.features.filterbank import (
+    CovarianceBank,
+    TangentBank,
+    branch_columns,
+    branch_sources,
+)
 from daemon.core.model import Model
 
 FLAT_RATIO = 1e-6  # a channel whose variance is below this fraction of the mean is flat (dead)
@@ -63,6 +68,17 @@ def make_tangent(model: Model) -> TangentSpace | TangentBank | None:
     if model.engine.features.kind != "tangent":
         return None
     return TangentBank(model.reference) if is_bank(model.engine) else TangentSpace(model.reference)
+
+
+def model_evaluator(model: Model, fast: bool = False):
+    """The model's classifier, or its two stages (issue 12), each on its own branches' columns."""
+    intent = make_evaluator(model.classifier, model.params, fast=fast)
+    if model.rest is None:
+        return intent
+    n, nb = model.n_channels, len(model.engine.branches)
+    own, rest = model.engine.stage_branches
+    return TwoStageEvaluator(intent, make_evaluator(model.rest.classifier, model.rest.params, fast=fast),
+                             branch_columns(n, own, nb), branch_columns(n, rest, nb))
 
 
 def finite_runs(x: np.ndarray) -> Iterator[tuple[int, int, bool]]:
@@ -233,10 +249,7 @@ class StreamEngine:
         n = model.n_channels
         art = artifact if artifact is not None else self.engine.artifact
         ada = adaptation if adaptation is not None else self.engine.adaptation
-        self.evaluator = make_evaluator(model.classifier, model.params, fast=fast)
-        if model.rest is not None:  # issue 12: p(rest) from a second stage on the same features
-            self.evaluator = TwoStageEvaluator(
-                self.evaluator, make_evaluator(model.rest.classifier, model.rest.params, fast=fast))
+        self.evaluator = model_evaluator(model, fast=fast)  # issue 12: with a rest stage, p(rest) too
         self.live: LiveAdaptation | None = None
         if art.enabled or ada.enabled:
             if self.engine.features.kind != "tangent" or self.evaluator.input_kind == "matrix":

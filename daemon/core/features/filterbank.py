@@ -87,6 +87,15 @@ class TangentBank:
         return x, valid
 
 
+def branch_columns(n: int, branches: Sequence[int], n_branches: int) -> np.ndarray | None:
+    """Columns of the concatenated tangent vector (:class:`TangentBank`) that hold ``branches``
+    (each branch n(n+1)/2 wide); None when that is every branch (no selection needed)."""
+    if tuple(branches) == tuple(range(n_branches)):
+        return None
+    d = n * (n + 1) // 2
+    return np.concatenate([np.arange(k * d, (k + 1) * d) for k in branches]).astype(np.intp)
+
+
 def branch_sources(bands: Sequence[tuple[float, float]], branches: Sequence[tuple[tuple[float, float], int]]) -> list[int]:
     """Index in ``bands`` of each branch's band."""
     index = {tuple(b): i for i, b in enumerate(bands)}

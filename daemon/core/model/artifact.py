@@ -99,7 +99,7 @@ def _meta_of(model: Model, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "channels": list(model.channels),
-        "engine": model.engine.model_dump(mode="json"),
+        "engine": _engine_record(model.engine),
         "classifier": model.classifier,
         "provenance": model.provenance,
         "arrays": {
@@ -109,6 +109,13 @@ def _meta_of(model: Model, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     if model.rest is not None:  # absent for binary models: their metadata and ids are unchanged
         meta["rest"] = {"classifier": model.rest.classifier, "structure": model.rest.structure}
     return meta
+
+
+def _engine_record(engine: EngineConfig) -> dict[str, Any]:
+    rec = engine.model_dump(mode="json")
+    if rec["dsp"].get("rest_band") is None:  # absent when unset: older models' metadata and ids are unchanged
+        rec["dsp"].pop("rest_band", None)
+    return rec
 
 
 def with_id(model: Model) -> Model:
@@ -282,9 +289,12 @@ def validate_model(model: Model) -> None:
         raise ArtifactError("reference is not a finite symmetric matrix")
     if np.min(np.linalg.eigvalsh(ref)[..., 0]) <= 0:
         raise ArtifactError("reference is not positive definite")
-    _validate_classifier(model.classifier, model.params, n, n_branches, "")
+    own, rest_branches = model.engine.stage_branches
+    if model.rest is None and model.engine.dsp.rest_band is not None:
+        raise ArtifactError("dsp.rest_band is set but the model has no rest stage")
+    _validate_classifier(model.classifier, model.params, n, len(own), "")
     if model.rest is not None:
-        _validate_classifier(model.rest.classifier, model.rest.params, n, n_branches, "rest stage: ")
+        _validate_classifier(model.rest.classifier, model.rest.params, n, len(rest_branches), "rest stage: ")
         if model.classifier == "mdm" or model.rest.classifier == "mdm":
             raise ArtifactError("a rest stage needs vector (tangent-space) classifiers, not MDM")
 
@@ -308,7 +318,7 @@ def _check_params(kind: str, p: dict[str, np.ndarray], n: int, n_branches: int) 
             raise ArtifactError(f"parameter {k!r} has {a.ndim} dimensions, expected {ndim}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ArtifactError(f"parameter {k!r} has non-finite values")
-    d = n_branches * n * (n + 1) // 2  # tangent vectors of the branches, concatenated
+    d = n_branches * n * (n + 1) // 2  # tangent vectors of the branches it reads, concatenated
     if kind == "svm" and (p["support_vectors"].shape[1] != d or p["dual_coef"].shape[0] != p["support_vectors"].shape[0]):
         raise ArtifactError(f"SVM support vectors {p['support_vectors'].shape} / coefficients {p['dual_coef'].shape} "
                             f"do not fit {d} features")
