@@ -108,6 +108,19 @@ def test_cued_mode_one_directive_per_cue_and_nothing_else(policy):
     assert sum(d.side == d.cue for d in got) >= 7
 
 
+@pytest.mark.parametrize(("rule", "side"), [("mean_log_odds", Side.RIGHT), ("vote", Side.LEFT)])
+def test_cue_rule_answers_by_log_odds_or_by_vote(rule, side):
+    # In the span: a quarter of the samples very sure of right, the rest slightly favouring left.
+    cfg = DecisionConfig(policy="evidence", mode="cued", cue_span_s=(0.0, 1.0), cue_rule=rule)
+    pol = DecisionPolicy(cfg, FS, has_rest=True)
+    assert pol.cue("go", 0.0)
+    p = np.where(np.arange(200) % 4 == 0, 0.99, 0.4)
+    d = feed(pol, p)
+    assert [x.side for x in d] == [side]
+    want = np.mean(np.log(p[:161] / (1 - p[:161]))) if rule == "mean_log_odds" else 1 - 2 * np.mean(p[:161] > 0.5)
+    assert d[0].evidence == pytest.approx(abs(want))
+
+
 def test_self_paced_study_directives_on_label_change():
     model = tiny_model("svm")
     data = synthetic(n_trials=6, seed=7)

@@ -8,8 +8,9 @@
 - cued: exactly one directive per cue, issued at the first output sample later than
   ``t_cue + cue_span_s[1]``, from the samples whose time lies in ``t_cue + cue_span_s``; nothing
   between cues. The study policy answers with the queue's majority at the span's end (the
-  study's online protocol), the evidence policy with the sign of the span's mean
-  log(p_right / p_left), or ``Side.NONE`` below ``cue_reject`` or without a valid sample.
+  study's online protocol), the evidence policy by its ``cue_rule`` (:func:`cue_answer`): the
+  sign of the span's mean log(p_right / p_left), or the side most samples favour; ``Side.NONE``
+  below ``cue_reject`` or without a valid sample.
 """
 
 from __future__ import annotations
@@ -24,12 +25,12 @@ from daemon.config.engine import DecisionConfig
 from daemon.core.decision.directive import Directive
 from daemon.core.decision.evidence import EvidencePolicy, logit
 from daemon.core.decision.stage import DecisionOutput, DecisionStage
-from daemon.core.decision.vocab import SIDES, Mode, Policy, Reason, Side, cue_kind
+from daemon.core.decision.vocab import SIDES, CueRule, Mode, Policy, Reason, Side, cue_kind
 
 MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are dropped (counted)
-LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s")
+LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s", "cue_rule")
 DEFAULT_LEVELS = {"tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0,
-                  "cue_span_s": (0.5, 2.0)}
+                  "cue_span_s": (0.5, 2.0), "cue_rule": "mean_log_odds"}
 
 
 def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = None) -> DecisionConfig:
@@ -41,6 +42,17 @@ def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = 
             own = getattr(model_decision, k) if model_decision is not None else None
             fill[k] = own if own is not None else DEFAULT_LEVELS[k]
     return decision.model_copy(update=fill) if fill else decision
+
+
+def cue_answer(p: np.ndarray, rule: CueRule) -> float:
+    """Signed evidence of a cue's span from its valid samples' [p_left, p_right] rows (> 0: right).
+
+    ``mean_log_odds``: mean log(p_right / p_left); ``vote``: 2 f - 1, with f the fraction of
+    samples with p_right > p_left.
+    """
+    if rule is CueRule.VOTE:
+        return float(2.0 * np.mean(p[:, 1] > p[:, 0]) - 1.0)
+    return float(np.mean(logit(p[:, 1]) - logit(p[:, 0]))) / 2.0
 
 
 def resolve_policy(decision: DecisionConfig, has_rest: bool) -> Policy:
@@ -80,6 +92,7 @@ class DecisionPolicy:
         self.fs = fs
         self.policy = resolve_policy(decision, has_rest)
         self.mode = Mode(decision.mode)
+        self.cue_rule = CueRule(decision.cue_rule)
         d = decision
         self.stage = DecisionStage(d.threshold, d.queue, d.majority)
         self.evidence = (
@@ -165,7 +178,7 @@ class DecisionPolicy:
         if not valid:
             return none
         pv = np.array(valid)
-        llr = float(np.mean(logit(pv[:, 1]) - logit(pv[:, 0]))) / 2.0  # mean log(p_right / p_left)
+        llr = cue_answer(pv, self.cue_rule)
         if abs(llr) < self.config.cue_reject or llr == 0.0:
             return Directive(Side.NONE, None, abs(llr), b - a, position, label, t_cue, t)
         s = int(llr > 0)

@@ -2,7 +2,7 @@
 
 Each is a :class:`enum.StrEnum`, so a member compares equal to (and serialises as) its string:
 ``Side.LEFT == "left"``. Configuration keeps plain ``Literal`` strings (config sits below the
-math layer); :class:`Policy` and :class:`Mode` convert them.
+math layer); :class:`Policy`, :class:`Mode` and :class:`CueRule` convert them.
 """
 
 from __future__ import annotations
@@ -54,6 +54,17 @@ class Mode(StrEnum):
 
     SELF_PACED = "self_paced"
     CUED = "cued"
+
+
+class CueRule(StrEnum):
+    """How the evidence policy answers a cue from the samples of its span (``decision.cue_rule``).
+
+    ``mean_log_odds``: the sign of the mean log(p_right / p_left); ``vote``: the side most of the
+    samples favour (each sample one vote, whatever its confidence).
+    """
+
+    MEAN_LOG_ODDS = "mean_log_odds"
+    VOTE = "vote"
 
 
 class CueKind(StrEnum):
