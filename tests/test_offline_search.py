@@ -87,3 +87,10 @@ def test_decision_search_holds_out_every_window_once_and_finds_working_levels() 
     assert found.best.false_per_min <= grid.max_false_per_min
     assert found.best.directive_accuracy > 0.7
     assert found.cue_spans[found.cue_span] > 0.8
+    # The cued span and rule are chosen together; spans count from the live cue.
+    assert set(found.cue_rules) == {"mean_log_odds", "vote"} and found.cue_rule in found.cue_rules
+    assert found.cue_rules[found.cue_rule.value] == found.cue_spans[found.cue_span]
+    # Counted from 6 s after each cue (4 s trials, 4 s rests in random order), every span's
+    # windows hold the rest and the next trial, whose side is unrelated: no span is good.
+    late = search_decision(recs, engine, 0.5, grid, oof=oof, cue_offset_s=6.0)
+    assert max(late.cue_spans.values()) < 0.8

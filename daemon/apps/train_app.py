@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=d.stride, help="window stride of the search")
     parser.add_argument("--no-rest", action="store_true",
                         help="binary model (no rest stage, study policy) even when the data has rest events")
+    parser.add_argument("--cue-offset", type=float, default=0.0, metavar="S",
+                        help="cued mode's live cue relative to each left/right event, in s: 0 when those markers "
+                             "are the cues, the go delay when go markers are (intentd protocol --go-after)")
 
 
 def space_of(args: argparse.Namespace) -> SearchSpace:
@@ -85,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
             pipes = tuple(replace(p, channels=args.pipeline_channels) for p in DEFAULT_PIPELINES)
             st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
-            st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest)
+            st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest,
+                               cue_offset_s=args.cue_offset)
     model_id = save_model(st.result.model, args.out)
     best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
     report = {
@@ -95,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         if "support_vectors" in st.result.model.params else None,
         ("grid" if args.select == "grid" else "candidates"): st.search.table(),
         # issue 12: 3-class vs two stages (grouped CV) and the decision levels chosen by CV
-        **{k: st.result.model.provenance[k] for k in ("rest_structure_cv", "decision_search")
+        **{k: st.result.model.provenance[k] for k in ("rest_structure_cv", "rest_band_cv", "decision_search")
            if k in st.result.model.provenance},
     }
     out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")

@@ -22,6 +22,7 @@ from sklearn.svm import SVC
 from threadpoolctl import threadpool_limits
 
 from daemon.config.engine import EngineConfig
+from daemon.core.decision.vocab import CueRule
 from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
 from daemon.offline.labelling import cue_labels
@@ -280,6 +281,7 @@ class PolicyGrid:
     max_false_per_min: float = 1.5
     cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0)
     cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0)
+    cue_rules: tuple[str, ...] = ("mean_log_odds", "vote")  # daemon.core.decision.CueRule, simplest first
     folds: int = 4
     stride: int = 4
     settle_s: float = 2.0
@@ -306,7 +308,9 @@ class DecisionSearch:
     best: PolicyCandidate
     candidates: list[PolicyCandidate]
     cue_span: tuple[float, float] = (0.5, 2.0)  # cued mode's span, chosen by CV accuracy
-    cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy
+    cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy (cue_rule)
+    cue_rule: CueRule = CueRule.MEAN_LOG_ODDS  # cued mode's rule, chosen with the span
+    cue_rules: dict[str, float] = field(default_factory=dict)  # rule -> CV accuracy at its best span
 
     def curve(self) -> list[dict]:
         """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
@@ -352,8 +356,7 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
     blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and predicts
     every window of the held-out block, labelled or not, so the policy runs on a realistic stream.
     """
-    from daemon.core.classifier import make_evaluator
-    from daemon.core.classifier.staged import TwoStageEvaluator
+    from daemon.core.engine import make_tangent, model_evaluator
     from daemon.offline.training import WindowSet, fit_windows
 
     w, y, g = labelled_windows(recordings, engine, stride, shift, settle_s)
@@ -372,9 +375,9 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
             continue
         res = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr]), channels, engine)
         m = res.model
-        ev = TwoStageEvaluator(make_evaluator(m.classifier, m.params), make_evaluator(m.rest.classifier, m.rest.params))
+        ev = model_evaluator(m)
         te = np.flatnonzero(fold_of == b)
-        x, valid = features(w.covs[te], "tangent", TangentSpace(m.reference))
+        x, valid = features(w.covs[te], "tangent", make_tangent(m))
         p = np.full((len(te), 3), np.nan)
         p[valid] = ev.predict_proba(x[valid])
         # Contiguous runs of held-out windows of one recording.
@@ -386,12 +389,14 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
-                    oof: OutOfFold | None = None) -> DecisionSearch:
+                    oof: OutOfFold | None = None, cue_offset_s: float = 0.0) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
     out-of-fold probabilities; directives are scored by :mod:`daemon.offline.outcomes` against
-    the held-out segment's trials and clean rest.
+    the held-out segment's trials and clean rest. The cued span and rule are chosen on the same
+    probabilities, the span counted from ``cue_offset_s`` after each left/right event (the
+    live cue: 0 when the left/right markers are the cues, the go delay when go markers are).
     """
     from daemon.offline.outcomes import clean_rest_of, trials_of
 
@@ -409,12 +414,17 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
               for refr in grid.refractory for gate in grid.rest_gates for commit in grid.commits]
     out = [_score_policy(segs, oof.fs, grid.reject_ratio * commit, commit, gate, tau, dwell, refr)
            for tau, dwell, refr, gate, commit in points]
-    spans = {(a, b): _score_cued(segs, (a, b)) for a in grid.cue_starts for b in grid.cue_ends if b > a}
-    cue_span = max(spans, key=lambda s: (spans[s], -s[1], -s[0]))  # ties: the earlier answer
+    rules = [CueRule(r) for r in grid.cue_rules]
+    cued = {(r, (a, b)): _score_cued(segs, (cue_offset_s + a, cue_offset_s + b), r) for r in rules
+            for a in grid.cue_starts for b in grid.cue_ends if b > a}
+    # ties: the earlier answer, then the rule listed first
+    cue_rule, cue_span = max(cued, key=lambda k: (cued[k], -k[1][1], -k[1][0], -rules.index(k[0])))
+    spans = {span: v for (r, span), v in cued.items() if r is cue_rule}
     fine = [c for c in out if c.false_per_min <= grid.max_false_per_min]
     best = (max(fine, key=lambda c: (c.directive_accuracy, -c.false_per_min)) if fine
             else min(out, key=lambda c: (c.false_per_min, -c.directive_accuracy)))
-    return DecisionSearch(best, out, cue_span, spans)
+    return DecisionSearch(best, out, cue_span, spans, cue_rule,
+                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules})
 
 
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,
@@ -443,10 +453,10 @@ def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: flo
                            false / rest_min if rest_min else float("inf"))
 
 
-def _score_cued(segs: list, span: tuple[float, float]) -> float:
-    """Cued-mode accuracy of a span: per trial, the sign of the mean log(p_right / p_left) of
-    its windows in the span (the live rule of :class:`daemon.core.decision.DecisionPolicy`)."""
-    from daemon.core.decision.evidence import logit
+def _score_cued(segs: list, span: tuple[float, float], rule: CueRule) -> float:
+    """Cued-mode accuracy of a span (s after each trial's onset) and rule: per trial, the live
+    answer (:func:`daemon.core.decision.policy.cue_answer`) from its windows in the span."""
+    from daemon.core.decision.policy import cue_answer
 
     n = correct = 0
     for t, p, trials, _, _ in segs:
@@ -454,8 +464,8 @@ def _score_cued(segs: list, span: tuple[float, float]) -> float:
             m = (t >= tr.onset + span[0]) & (t <= tr.onset + span[1]) & np.isfinite(p[:, 0])
             n += 1
             if m.any():
-                llr = float(np.mean(logit(p[m, 1]) - logit(p[m, 0])))
-                correct += int(llr != 0 and (llr > 0) == (tr.side == "right"))
+                e = cue_answer(p[m, :2], rule)
+                correct += int(e != 0 and (e > 0) == (tr.side == "right"))
     return correct / n if n else 0.0
 
 
@@ -492,3 +502,63 @@ def compare_rest_structures(recordings: Sequence, engine: EngineConfig, shift: f
     t = np.concatenate(truth)
     return {"three_class": float(balanced_accuracy_score(t, np.concatenate(pred3))),
             "two_stage": float(balanced_accuracy_score(t, np.concatenate(pred2)))}
+
+
+REST_BANDS: tuple[tuple[float, float] | None, ...] = (None, (8.0, 30.0), (4.0, 40.0))
+
+
+@dataclass
+class RestBandChoice:
+    """The rest stage's band chosen by :func:`choose_rest_band` and each candidate's fold AUCs."""
+
+    band: tuple[float, float] | None  # None: the left/right classifier's features
+    fold_auc: dict[tuple[float, float] | None, tuple[float, ...]]
+
+    def table(self) -> list[dict]:
+        return [{"rest_band": None if b is None else list(b), "cv_auc": float(np.mean(a)),
+                 "fold_auc": list(a)} for b, a in self.fold_auc.items()]
+
+
+def choose_rest_band(recordings: Sequence, engine: EngineConfig, shift: float,
+                     bands: Sequence[tuple[float, float] | None] = REST_BANDS, folds: int = 4, stride: int = 16,
+                     settle_s: float = 2.0) -> RestBandChoice:
+    """The rest stage's own band, by grouped CV of rest-vs-intention detection.
+
+    Each candidate (``None``: the left/right classifier's band, as a model without
+    ``dsp.rest_band``) is scored by the area under the ROC curve of the held-out decision values of
+    the rest stage's classifier (:func:`daemon.core.classifier.staged.rest_classifier`) on
+    clean rest against intention windows, over folds of blocks of consecutive trials and rest
+    periods, the tangent reference fitted on the training side. A band replaces the simpler
+    choice (candidates in order, ``None`` first) only when its mean fold-wise gain exceeds one
+    standard error of those gains.
+    """
+    from sklearn.metrics import roc_auc_score
+
+    from daemon.core.classifier.staged import rest_classifier
+
+    fold_auc: dict = {}
+    for band in bands:
+        own = engine if band is None else with_dsp(engine, engine.features.window, band)
+        cfg = rest_classifier(engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": band})}))
+        w, y, g = labelled_windows(recordings, own, stride, shift, settle_s)
+        keep = y >= 0
+        covs, y, g = w.covs[keep], y[keep], g[keep]
+        blocks = trial_blocks(g, folds)
+        scores = []
+        for b in range(folds):
+            tr, te = blocks != b, blocks == b
+            if not (te.any() and len(np.unique(y[te] == 2)) == 2 and len(np.unique(y[tr] == 2)) == 2):
+                continue
+            x, _ = features(covs, "tangent", TangentSpace(mean_riemann(covs[tr])))
+            svc = SVC(kernel="rbf", C=cfg.C, gamma=cfg.gamma).fit(x[tr], (y[tr] == 2).astype(int))
+            scores.append(float(roc_auc_score(y[te] == 2, svc.decision_function(x[te]))))
+        fold_auc[band] = tuple(scores)
+    chosen = bands[0]
+    for band in bands[1:]:
+        a, c = np.asarray(fold_auc[band]), np.asarray(fold_auc[chosen])
+        if len(a) != len(c) or len(a) < 2:
+            continue
+        d = a - c
+        if d.mean() - d.std(ddof=1) / np.sqrt(len(d)) > 0:
+            chosen = band
+    return RestBandChoice(chosen, fold_auc)

@@ -23,10 +23,10 @@ from pyriemann.geometry.mean import mean_riemann
 
 from daemon.config.engine import EngineConfig
 from daemon.core.classifier import Trained, fit_classifier
-from daemon.core.classifier.staged import rest_targets
+from daemon.core.classifier.staged import rest_classifier, rest_targets
 from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
-from daemon.core.features.filterbank import TangentBank
+from daemon.core.features.filterbank import TangentBank, branch_columns
 from daemon.core.model import Model, RestStage, with_id
 
 
@@ -103,7 +103,8 @@ def fit_windows(
     """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
 
     With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows and
-    the left/right classifier on the others.
+    the left/right classifier on the others; with ``dsp.rest_band`` each stage on its own
+    branches' columns (``EngineConfig.stage_branches``).
     """
     classes = set(np.unique(ws.y).tolist())
     if not {0, 1} <= classes or not classes <= {0, 1, 2}:
@@ -116,9 +117,17 @@ def fit_windows(
     x, valid = features(ws.covs, engine.features.kind, tangent)
     if not valid.all():
         raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
+    if engine.dsp.rest_band is not None and not with_rest:
+        raise ValueError("dsp.rest_band needs rest windows (label 2) to train the rest stage on")
     lr = ws.y < 2
-    trained = fit_classifier(engine.classifier, x[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
-    rest = fit_classifier(engine.classifier, x, rest_targets(ws.y), ws.groups) if with_rest else None
+    n, nb = ws.covs.shape[-1], len(engine.branches)
+    own, rest_branches = (branch_columns(n, b, nb) for b in engine.stage_branches)
+    x_lr = x if own is None else x[:, own]
+    trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
+    rest = None
+    if with_rest:
+        x_rest = x if rest_branches is None else x[:, rest_branches]
+        rest = fit_classifier(rest_classifier(engine), x_rest, rest_targets(ws.y), ws.groups)
     prov = {
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "n_windows": int(len(ws.y)),
@@ -187,7 +196,7 @@ class SubjectTraining:
 
 def train_subject(
     recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
-    rest: bool = True, policy_grid=None,
+    rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0,
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -207,6 +216,9 @@ def train_subject(
         :mod:`daemon.offline.labelling`) and choose the evidence policy's levels by CV
         (:func:`daemon.offline.search.search_decision`). Without rest events the model is binary.
     policy_grid : daemon.offline.search.PolicyGrid, optional
+    cue_offset_s : float
+        Cued mode's cue relative to each left/right event (s): 0 when those markers are the
+        cues, the go delay when go markers are (see :func:`daemon.offline.search.search_decision`).
     """
     import time
 
@@ -214,7 +226,12 @@ def train_subject(
 
     from daemon.offline.labelling import REST_SETTLE_S
     from daemon.offline.regions import CHANNEL_SETS, select
-    from daemon.offline.search import compare_rest_structures, search, search_decision
+    from daemon.offline.search import (
+        choose_rest_band,
+        compare_rest_structures,
+        search,
+        search_decision,
+    )
 
     t0 = time.perf_counter()
     found = search(recordings, base, space, progress=progress)
@@ -238,13 +255,17 @@ def train_subject(
             if progress:
                 progress("decision levels (out-of-fold)", 0, 1)
             prov["rest_structure_cv"] = compare_rest_structures(recs, engine, shift)
-            ds = search_decision(recs, engine, shift, policy_grid)
+            rb = choose_rest_band(recs, engine, shift)
+            engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
+            prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band), "candidates": rb.table()}
+            ds = search_decision(recs, engine, shift, policy_grid, cue_offset_s=cue_offset_s)
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
-                update={**ds.best.settings(), "cue_span_s": ds.cue_span})})
+                update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
                                                 "cv_false_directives_per_min": ds.best.false_per_min},
                                        "curve": ds.curve(), "n_candidates": len(ds.candidates),
-                                       "cue_span_s": list(ds.cue_span),
+                                       "cue_span_s": list(ds.cue_span), "cue_rule": ds.cue_rule.value,
+                                       "cue_rules": ds.cue_rules,
                                        "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
                                                      for k, v in ds.cue_spans.items()]}
             if progress:
