@@ -30,6 +30,8 @@ engine:  # signal path and classifier
     derivative: true
     # filter bank: band edges of each branch, features concatenated (empty: the single band) (tuple[tuple[float, float], ...])
     bank: []
+    # band of the rest stage's own branch (models with a rest stage; chosen by CV at training); null: the rest stage reads the left/right classifier's features (tuple[float, float] | None)
+    rest_band: null
   features:  # covariance features
     # covariance window in samples (320 = 2 s at 160 Hz) (int; >= 16, <= 16384)
     window: 320
@@ -91,7 +93,9 @@ engine:  # signal path and classifier
     refractory_s: null
     # cued mode: span after each cue (s) whose evidence answers it; null: the model's (CV at training), else [0.5, 2.0] (tuple[float, float] | None)
     cue_span_s: null
-    # cued mode, evidence policy: answer none when |mean log(p_right/p_left)| is below this (float; >= 0, <= 10)
+    # cued mode, evidence policy: answer with the sign of the span's mean log(p_right/p_left), or the side most of its samples favour (vote); null: the model's (CV at training), else mean_log_odds (one of mean_log_odds / vote | None)
+    cue_rule: null
+    # cued mode, evidence policy: answer none when the rule's evidence (|mean log(p_right/p_left)|, or the vote's margin |2 f_right - 1|) is below this (float; >= 0, <= 10)
     cue_reject: 0.0
   artifact:  # online artifact rejection (potato)
     # online Riemannian potato: abstain (reason artifact) on windows far from the clean centre (bool)

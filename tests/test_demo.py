@@ -57,8 +57,6 @@ def test_demo_acts_on_the_trials_and_never_during_rest(demo_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 12: at the synthetic source's default difficulty the cued answers "
-                   "are right in about 70% of the trials (5 of 7 fetches at the default seed), short of 80%")
 def test_demo_fetches_bring_the_cued_object_80_percent(demo_run):
     _, _, summary = demo_run
     assert summary["fetched_correctly"] >= 0.8 * summary["fetches"], summary["fetch_detail"]

@@ -13,8 +13,10 @@ against the cues.
 The robot acts only on directives. ``--mode cued`` (the default, the study's online protocol):
 the source publishes a ``go`` cue at each movement onset and the daemon answers each go cue
 with one directive (a side, or none) from the evidence of ``decision.cue_span_s`` after it,
-so nothing is fetched during rest by construction. The calibration learns the rest class
-(two stages). ``--mode self-paced``: the daemon commits whenever the evidence policy does. The demo's robot moves at 0.6 m/s (the default 0.3 m/s
+so nothing is fetched during rest by construction. The calibration is ``intentd train``'s
+(:func:`daemon.offline.training.train_subject`) on a smaller grid: it learns the rest class
+(two stages) and chooses the channels, band, cued span and rule by CV inside the calibration
+trials. ``--mode self-paced``: the daemon commits whenever the evidence policy does. The demo's robot moves at 0.6 m/s (the default 0.3 m/s
 fetch takes longer than one synthetic trial, so the arm would still be busy with one trial
 when the next one asks).
 """
@@ -96,21 +98,34 @@ def record_calibration(gen, trials: int):
     return gen.generate(scheduled[trials].rest_onset)
 
 
-def calibrate_synthetic(rec, engine_cfg, out: Path) -> Path:
-    """Train on a calibration recording of synthetic EEG, left/right and clean rest (the
-    two-stage model, daemon.offline.training); write ``out/model.npz``. The decision levels stay the
-    defaults: their CV search (``intentd train``) takes minutes, too long for a demo."""
+# The calibration's search: `intentd train`'s, on one 2 s window and two label shifts, so that it
+# takes seconds; channels, band, shift, C and gamma, the rest stage's band and the cued span and
+# rule are all chosen by CV inside the calibration trials (daemon.offline.training.train_subject).
+DEMO_SPACE = {"channel_sets": ("sensorimotor", "regions"), "windows": (320,), "shifts": (0.5, 1.0)}
+# Cued answers come by the end of the movement (go + 3 s is the end of the synthetic action), so
+# that the fetch starts inside the trial it answers.
+DEMO_CUE_ENDS = (2.0, 2.5, 3.0)
+
+
+def calibrate_synthetic(rec, engine_cfg, out: Path, cue_offset_s: float) -> Path:
+    """Train on a calibration recording of synthetic EEG, left/right and clean rest, as
+    ``intentd train`` does (grid search, two-stage model, decision levels and cued span by CV
+    inside the calibration) on a smaller grid; write ``out/model.npz``.
+
+    ``cue_offset_s``: the live cue (the go marker) relative to each left/right cue.
+    """
     from daemon.core.model import save_model
-    from daemon.offline.labelling import REST_SETTLE_S
-    from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues
+    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.training import train_subject
 
     _progress("calibration: training", 0.1)
-    item = calibration_blocks(labelled_from_cues(rec, LABEL_PRE_S, LABEL_POST_S, REST_SETTLE_S))
-    res = fit_model([item], engine_cfg, {"dataset": "synthetic", "subject": rec.subject,
-                                         "trials": int(len(np.unique(item.trials[item.trials >= 0])))})
+    n_trials = sum(e.label in ("left", "right") for e in rec.events)
+    st = train_subject([rec], engine_cfg, SearchSpace(**DEMO_SPACE),
+                       {"dataset": "synthetic", "subject": rec.subject, "trials": n_trials},
+                       policy_grid=PolicyGrid(cue_ends=DEMO_CUE_ENDS), cue_offset_s=cue_offset_s)
     _progress("calibration: training", 1.0)
     path = out / "model.npz"
-    save_model(res.model, path)
+    save_model(st.result.model, path)
     return path
 
 
@@ -290,7 +305,7 @@ async def demo(args: argparse.Namespace) -> dict:
             _progress("calibration: recording", 1.0)
         model_path = Path(args.model) if args.model else (
             calibrate_eegmmidb(args.data_path, args.subject, calib, out) if gen is None
-            else calibrate_synthetic(calibration, calib, out))
+            else calibrate_synthetic(calibration, calib, out, gen.config.movement_delay_s))
         cued = args.mode == "cued"
         # Cued: the synthetic source's go cues are the cues (its left/right markers instruct);
         # a replay has no go cues, so its left/right cues are.
