@@ -201,3 +201,23 @@ def test_choose_rest_band_takes_the_band_that_carries_rest():
     auc = {b: float(np.mean(a)) for b, a in got.fold_auc.items()}
     assert got.band == REST_BAND, auc
     assert auc[REST_BAND] > 0.85 and auc[None] < 0.75
+
+
+def test_train_subject_gives_the_rest_stage_the_band_cv_chooses():
+    from daemon.datasets import Recording
+    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.training import train_subject
+
+    recs = []
+    for seed in (1, 2):
+        x, events = rest_events(n_trials=8, seed=seed, rest_hz=REST_HZ, mimic=True)
+        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
+    space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
+                        gammas=(1.0,), study_point=False)
+    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    m = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid, rest_bands=(REST_BAND,)).result.model
+    assert m.engine.dsp.rest_band == REST_BAND and m.provenance["rest_band_cv"]["chosen"] == list(REST_BAND)
+    assert m.engine.stage_branches == ((0,), (1,))
+    # without candidates (the default) the rest stage reads the left/right features
+    m0 = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid).result.model
+    assert m0.engine.dsp.rest_band is None and "rest_band_cv" not in m0.provenance

@@ -57,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=d.stride, help="window stride of the search")
     parser.add_argument("--no-rest", action="store_true",
                         help="binary model (no rest stage, study policy) even when the data has rest events")
+    parser.add_argument("--rest-bands", default="", metavar="LO-HI,...",
+                        help="candidate bands of the rest stage's own branch, chosen by grouped CV against the "
+                             "left/right features (e.g. 8-30,4-40; default: none, the rest stage reads the "
+                             "left/right features)")
     parser.add_argument("--cue-offset", type=float, default=0.0, metavar="S",
                         help="cued mode's live cue relative to each left/right event, in s: 0 when those markers "
                              "are the cues, the go delay when go markers are (intentd protocol --go-after)")
@@ -89,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
             st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
             st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest,
-                               cue_offset_s=args.cue_offset)
+                               cue_offset_s=args.cue_offset, rest_bands=_bands(args.rest_bands) if args.rest_bands else ())
     model_id = save_model(st.result.model, args.out)
     best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
     report = {

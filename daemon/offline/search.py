@@ -504,7 +504,7 @@ def compare_rest_structures(recordings: Sequence, engine: EngineConfig, shift: f
             "two_stage": float(balanced_accuracy_score(t, np.concatenate(pred2)))}
 
 
-REST_BANDS: tuple[tuple[float, float] | None, ...] = (None, (8.0, 30.0), (4.0, 40.0))
+REST_BANDS: tuple[tuple[float, float] | None, ...] = (None, (8.0, 30.0), (4.0, 40.0))  # intentd train --rest-bands 8-30,4-40
 
 
 @dataclass

@@ -196,7 +196,7 @@ class SubjectTraining:
 
 def train_subject(
     recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
-    rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0,
+    rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0, rest_bands: Sequence = (),
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -216,6 +216,10 @@ def train_subject(
         :mod:`daemon.offline.labelling`) and choose the evidence policy's levels by CV
         (:func:`daemon.offline.search.search_decision`). Without rest events the model is binary.
     policy_grid : daemon.offline.search.PolicyGrid, optional
+    rest_bands : sequence of (low, high)
+        Candidate bands of the rest stage's own branch (``dsp.rest_band``), chosen by
+        :func:`daemon.offline.search.choose_rest_band` against the left/right features; empty
+        (the default): the rest stage reads the left/right features.
     cue_offset_s : float
         Cued mode's cue relative to each left/right event (s): 0 when those markers are the
         cues, the go delay when go markers are (see :func:`daemon.offline.search.search_decision`).
@@ -255,9 +259,11 @@ def train_subject(
             if progress:
                 progress("decision levels (out-of-fold)", 0, 1)
             prov["rest_structure_cv"] = compare_rest_structures(recs, engine, shift)
-            rb = choose_rest_band(recs, engine, shift)
-            engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
-            prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band), "candidates": rb.table()}
+            if rest_bands:
+                rb = choose_rest_band(recs, engine, shift, (None, *(tuple(b) for b in rest_bands)))
+                engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
+                prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band),
+                                        "candidates": rb.table()}
             ds = search_decision(recs, engine, shift, policy_grid, cue_offset_s=cue_offset_s)
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
                 update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
