@@ -515,7 +515,7 @@ class RestBandChoice:
     fold_auc: dict[tuple[float, float] | None, tuple[float, ...]]
 
     def table(self) -> list[dict]:
-        return [{"rest_band": None if b is None else list(b), "cv_auc": float(np.mean(a)),
+        return [{"rest_band": None if b is None else list(b), "cv_auc": float(np.mean(a)) if a else None,
                  "fold_auc": list(a)} for b, a in self.fold_auc.items()]
 
 
