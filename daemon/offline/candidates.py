@@ -36,6 +36,7 @@ from daemon.core.features.filterbank import TangentBank
 from daemon.offline.regions import CHANNEL_SETS, select
 from daemon.offline.search import (
     all_windows,
+    fold_gain,
     grouped_folds,
     split_windows,
     trial_blocks,
@@ -206,8 +207,7 @@ def cross_validate(recordings: Sequence, p: Pipeline, base: EngineConfig, folds:
 
 def paired_gain(richer: Scored, simpler: Scored) -> tuple[float, float]:
     """Mean and standard error of the fold-wise accuracy differences (same outer folds)."""
-    d = np.asarray(richer.fold_scores) - np.asarray(simpler.fold_scores)
-    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return fold_gain(richer.fold_scores, simpler.fold_scores)
 
 
 def choose(scored: Sequence[Scored]) -> Scored:

@@ -176,6 +176,13 @@ def split_windows(
     return out
 
 
+def fold_gain(richer: Sequence[float], simpler: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the fold-wise score differences of two candidates scored on the
+    same folds (the paired one-standard-error rule's gain and its error)."""
+    d = np.asarray(richer, dtype=float) - np.asarray(simpler, dtype=float)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+
+
 def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * a @ b.T
     return np.maximum(d, 0.0)
@@ -555,10 +562,10 @@ def choose_rest_band(recordings: Sequence, engine: EngineConfig, shift: float,
         fold_auc[band] = tuple(scores)
     chosen = bands[0]
     for band in bands[1:]:
-        a, c = np.asarray(fold_auc[band]), np.asarray(fold_auc[chosen])
+        a, c = fold_auc[band], fold_auc[chosen]
         if len(a) != len(c) or len(a) < 2:
             continue
-        d = a - c
-        if d.mean() - d.std(ddof=1) / np.sqrt(len(d)) > 0:
+        gain, se = fold_gain(a, c)
+        if gain - se > 0:
             chosen = band
     return RestBandChoice(chosen, fold_auc)
