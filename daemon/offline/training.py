@@ -23,7 +23,7 @@ from pyriemann.geometry.mean import mean_riemann
 
 from daemon.config.engine import EngineConfig
 from daemon.core.classifier import Trained, fit_classifier
-from daemon.core.classifier.staged import rest_classifier, rest_targets
+from daemon.core.classifier.staged import rest_classifier, rest_targets, stage_columns
 from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
 from daemon.core.features.filterbank import TangentBank, branch_columns
@@ -122,12 +122,11 @@ def fit_windows(
     lr = ws.y < 2
     n, nb = ws.covs.shape[-1], len(engine.branches)
     own, rest_branches = (branch_columns(n, b, nb) for b in engine.stage_branches)
-    x_lr = x if own is None else x[:, own]
+    x_lr = stage_columns(x, own)
     trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
     rest = None
     if with_rest:
-        x_rest = x if rest_branches is None else x[:, rest_branches]
-        rest = fit_classifier(rest_classifier(engine), x_rest, rest_targets(ws.y), ws.groups)
+        rest = fit_classifier(rest_classifier(engine), stage_columns(x, rest_branches), rest_targets(ws.y), ws.groups)
     prov = {
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "n_windows": int(len(ws.y)),

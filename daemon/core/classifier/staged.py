@@ -42,12 +42,13 @@ class TwoStageEvaluator:
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         out = np.empty((len(x), 3))
-        out[:, :2] = self.intent.predict_proba(_columns(x, self.intent_columns))
-        out[:, 2] = self.rest.predict_proba(_columns(x, self.rest_columns))[:, REST_LABEL]
+        out[:, :2] = self.intent.predict_proba(stage_columns(x, self.intent_columns))
+        out[:, 2] = self.rest.predict_proba(stage_columns(x, self.rest_columns))[:, REST_LABEL]
         return out
 
 
-def _columns(x: np.ndarray, cols: np.ndarray | None) -> np.ndarray:
+def stage_columns(x: np.ndarray, cols: np.ndarray | None) -> np.ndarray:
+    """The columns of feature vectors ``x`` one stage reads (None: all), for fitting and scoring."""
     return x if cols is None else np.ascontiguousarray(x[:, cols])
 
 
