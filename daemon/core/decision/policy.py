@@ -178,8 +178,8 @@ class DecisionPolicy:
         if not valid:
             return none
         pv = np.array(valid)
-        llr = cue_answer(pv, self.cue_rule)
-        if abs(llr) < self.config.cue_reject or llr == 0.0:
-            return Directive(Side.NONE, None, abs(llr), b - a, position, label, t_cue, t)
-        s = int(llr > 0)
-        return Directive(SIDES[s], float(np.mean(pv[:, s])), abs(llr), b - a, position, label, t_cue, t)
+        e = cue_answer(pv, self.cue_rule)  # signed evidence: mean log-odds or vote margin
+        if abs(e) < self.config.cue_reject or e == 0.0:
+            return Directive(Side.NONE, None, abs(e), b - a, position, label, t_cue, t)
+        s = int(e > 0)
+        return Directive(SIDES[s], float(np.mean(pv[:, s])), abs(e), b - a, position, label, t_cue, t)
