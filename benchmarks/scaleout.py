@@ -226,8 +226,11 @@ class Bench:
                 self.procs[victim].wait()
             log(f"{self.args.fault} {victim} serving {len(moved)} streams")
             if adapter is not None:
-                await self.wait(lambda: sim.halt is not None, 5, "the robot to halt")
-                halt_reason = sim.halt
+                # Read from the per-tick telemetry, not the current state: on a loaded machine the
+                # control loop catches up in batches, and a hold shorter than one poll is still a hold.
+                halts = lambda: (h for h in sim.telemetry.halt[i_kill:] if h is not None)  # noqa: E731
+                await self.wait(lambda: next(halts(), None) is not None, 5, "the robot to halt")
+                halt_reason = next(halts())
                 survivors = set(self.ids) - {victim}
                 t_acc = await self.wait(lambda: sim.safety.daemon in survivors and sim.halt is None, 10,
                                         "the robot to accept a survivor's decisions")

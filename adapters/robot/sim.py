@@ -26,10 +26,10 @@ from daemon.wire import Decision, Directive, EStop, RobotState
 
 log = logging.getLogger("intentd.robot.sim")
 
-EPOCH = 1_765_000_000.0
+EPOCH = 1_765_000_000.0  # Unix time that sim time 0 stands for when no wall clock is given
 # Phases that start with the held object touching something (table, hand): jerk is planned
 # lower there, because contact friction makes the servos lag and then catch up in a burst.
-GENTLE_PHASES = ("lift", "place", "release")  # Unix time that sim time 0 stands for when no wall clock is given
+GENTLE_PHASES = ("lift", "place", "release")
 
 
 @dataclass
@@ -38,6 +38,9 @@ class Fetch:
 
     side: str
     t_start: float
+    # The wall clock when it started: sim time drifts from it when a stalled machine makes the
+    # real-time loop skip ahead (adapter.MAX_LAG_S), so trials are matched on this one.
+    t_start_wall: float
     grasp_error_m: float | None = None
     grasped: bool = False
     delivered: bool = False
@@ -281,7 +284,7 @@ class RobotSim:
         for ev in events[self._events_seen :]:
             cur = self.fetches[-1] if self.fetches else None
             if ev.kind == "started":
-                self.fetches.append(Fetch(side=ev.side, t_start=self.t))
+                self.fetches.append(Fetch(side=ev.side, t_start=self.t, t_start_wall=self.wall_clock()))
             elif ev.kind == "retargeted" and cur is not None:
                 cur.retargeted_from.append(cur.side)
                 cur.side = ev.side

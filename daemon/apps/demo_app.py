@@ -1,11 +1,13 @@
 """``intentd demo``: the whole system in one command, on the embedded default.
 
-One process tree, no hardware, no router to install: an in-process Zenoh router on loopback,
+One command, no hardware, no router to install: an in-process Zenoh router on loopback,
 a synthetic EEG source with cues (or an EEGMMIDB replay with ``--dataset eegmmidb``), a
 calibration that trains a model when none is given (synthetic: on the session's first
 ``--calibration-trials`` trials; the live part is the rest of that session, as in the study's
-protocol), the daemon, and the MuJoCo robot adapter,
-all talking over real Zenoh sessions. Live decisions and robot state are shown on stderr; at
+protocol), the daemon, and the MuJoCo robot adapter, all talking over real Zenoh sessions.
+The daemon is its own process (``intentd run`` on ``--out``/daemon.yaml, its log in
+``--out``/daemon.log), as it is deployed: the robot's real-time loop and the source share
+this process, and the EEG processing runs beside them on the other core. Live decisions and robot state are shown on stderr; at
 the end a summary (accuracy, latency, fetches, the outcome metrics of the directives) is
 printed as JSON and written with a GIF/MP4 of the robot and a plot of the probabilities
 against the cues.
@@ -28,6 +30,8 @@ import asyncio
 import json
 import logging
 import os
+import signal
+import subprocess
 import sys
 import threading
 import time
@@ -85,6 +89,12 @@ class Observed:
     directives: list[tuple[float, dict]] = field(default_factory=list)
     markers: list[dict] = field(default_factory=list)
     robot: list[tuple[float, dict]] = field(default_factory=list)
+    status: dict[str, tuple[float, dict]] = field(default_factory=dict)  # stream -> (received, last status)
+    daemons: set[str] = field(default_factory=set)  # liveliness tokens seen (daemon ids)
+
+    def keep_status(self, item) -> None:
+        status = json.loads(item.payload)
+        self.status[status["stream"]] = (item.received, status)
 
 
 def record_calibration(gen, trials: int):
@@ -210,8 +220,9 @@ def directive_outcomes(obs: Observed, t_start: float, t_end: float, mode: str) -
     return {k: (None if isinstance(v, float) and v != v else v) for k, v in out.items()}  # NaN -> null
 
 
-def summarise(obs: Observed, fetches: list[dict], robot_t0_wall: float, t_end: float,
+def summarise(obs: Observed, fetches: list[dict], t_end: float,
               t_start: float | None = None, mode: str = "cued") -> dict:
+    """The demo's figures; ``fetches`` are the robot's, matched to trials by their wall-clock start."""
     rows = trial_table(obs, t_end)
     lat = np.asarray([recv - d["t_source"] for recv, d in obs.decisions]) * 1e3
     decided = [r for r in rows if r["decision"] != "none"]
@@ -219,7 +230,7 @@ def summarise(obs: Observed, fetches: list[dict], robot_t0_wall: float, t_end: f
 
     fetch_rows = []
     for f in fetches:
-        trial = trial_of(cues, robot_t0_wall + f["t_start"])
+        trial = trial_of(cues, f["t_start_wall"])
         fetch_rows.append({**{k: f[k] for k in ("side", "outcome", "grasp_error_m")},
                            "cue": trial["label"] if trial else None})
     sample = [r["sample_correct"] for r in rows if r["sample_correct"] is not None]
@@ -274,12 +285,53 @@ def plot(obs: Observed, path: Path) -> None:
     plt.close(fig)
 
 
+DAEMON_ID = "demo"
+READY_S = 60.0  # for the daemon process to start and declare its token
+
+
+def start_daemon(cfg, out: Path) -> subprocess.Popen:
+    """``intentd run`` on ``cfg`` (written to ``out``/daemon.yaml), logging to ``out``/daemon.log."""
+    import yaml
+
+    path = out / "daemon.yaml"
+    path.write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    with open(out / "daemon.log", "wb") as log_file:
+        return subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", str(path)],
+                                stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT)
+
+
+def stop_daemon(proc: subprocess.Popen, out: Path, timeout: float = 10.0) -> None:
+    """SIGTERM (the daemon's graceful stop), then SIGKILL after ``timeout``; a failed exit raises."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise RuntimeError(f"the daemon did not stop within {timeout} s of SIGTERM (see {out / 'daemon.log'})") from None
+    if proc.returncode != 0:
+        raise RuntimeError(f"the daemon exited with {proc.returncode}: {log_tail(out)}")
+
+
+def log_tail(out: Path, n: int = 2000) -> str:
+    try:
+        return (out / "daemon.log").read_text(errors="replace")[-n:]
+    except OSError:
+        return "(no daemon.log)"
+
+
 async def demo(args: argparse.Namespace) -> dict:
     from adapters.robot.adapter import RobotAdapter
     from adapters.sources.publisher import StreamPublisher
-    from daemon.bus import declare_loop_subscriber, free_port, open_session
+    from daemon.bus import (
+        declare_loop_liveliness_subscriber,
+        declare_loop_subscriber,
+        free_port,
+        open_session,
+    )
     from daemon.config import BusConfig, load_config
-    from daemon.service.daemon import IntentService
+    from daemon.wire.keys import daemon_token_key, status_key
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,6 +342,7 @@ async def demo(args: argparse.Namespace) -> dict:
     sessions = []
     stop_source = threading.Event()
     source_thread: threading.Thread | None = None
+    daemon_proc: subprocess.Popen | None = None
     try:
         # Calibration uses every 16th window: neighbours are near-duplicates (see docs/performance.md).
         calib = base.engine.model_copy(update={"features": base.engine.features.model_copy(update={"train_stride": 16})})
@@ -318,15 +371,20 @@ async def demo(args: argparse.Namespace) -> dict:
                                                    "record_antialias": 0, **DEMO_ROBOT}),
             "service": base.service.model_copy(update={"default_model": str(model_path.resolve()),
                                                        "model_dir": str(out.resolve()),
-                                                       "cue_markers": cue_markers}),
+                                                       "cue_markers": cue_markers, "daemon_id": DAEMON_ID,
+                                                       "workers": 1}),
             "engine": base.engine.model_copy(update={"decision": decision}),
         })
-        daemon_z, robot_z, src_z, obs_z = (open_session(bus) for _ in range(4))
-        sessions += [daemon_z, robot_z, src_z, obs_z]
+        robot_z, src_z, obs_z = (open_session(bus) for _ in range(3))
+        sessions += [robot_z, src_z, obs_z]
         loop = asyncio.get_running_loop()
         obs = Observed()
         prefix = cfg.bus.prefix
+        token = daemon_token_key(prefix, DAEMON_ID)
         subs = [
+            declare_loop_liveliness_subscriber(obs_z, token, loop,
+                                               lambda r: obs.daemons.add(r.key) if r.kind == "put" else None),
+            declare_loop_subscriber(obs_z, status_key(prefix, "*"), loop, obs.keep_status),
             declare_loop_subscriber(obs_z, f"{prefix}/*/decision", loop,
                                     lambda r: obs.decisions.append((r.received, json.loads(r.payload)))),
             declare_loop_subscriber(obs_z, f"{prefix}/*/directive", loop,
@@ -336,13 +394,17 @@ async def demo(args: argparse.Namespace) -> dict:
             declare_loop_subscriber(obs_z, f"{prefix}/robot/state", loop,
                                     lambda r: obs.robot.append((r.received, json.loads(r.payload)))),
         ]
-        svc = IntentService(cfg, session=daemon_z)
+        daemon_proc = start_daemon(cfg, out)
+        t_wait = time.monotonic()
+        while not obs.daemons:
+            if daemon_proc.poll() is not None:
+                raise RuntimeError(f"the daemon exited with {daemon_proc.returncode}: {log_tail(out)}")
+            if time.monotonic() - t_wait > READY_S:
+                raise RuntimeError(f"no daemon token {token} after {READY_S} s: {log_tail(out)}")
+            await asyncio.sleep(0.05)
         robot = RobotAdapter(cfg, robot_z, recorder=bool(args.record))
         stop = asyncio.Event()
-        daemon_task = asyncio.create_task(svc.run(stop))
-        await asyncio.wait_for(svc.ready.wait(), 10)
         robot_task = asyncio.create_task(robot.run(stop))
-        robot_t0 = time.time()
         await asyncio.sleep(0.5)
 
         if args.dataset == "eegmmidb":
@@ -394,18 +456,22 @@ async def demo(args: argparse.Namespace) -> dict:
             await asyncio.sleep(0.1)
         stop_source.set()
         source_thread.join(timeout=5)
-        await asyncio.sleep(0.5)
-        status = {name: slot.session.status(time.time()).model_dump() for name, slot in svc.streams.items()}
+        # The daemon's account of the stream once the source is quiet: its next status message.
+        t_quiet = time.time()
+        while obs.status.get("demo", (0.0, None))[0] < t_quiet and time.time() < t_quiet + 3.0 / cfg.service.status_hz:
+            await asyncio.sleep(0.05)
+        status = {name: s for name, (_, s) in obs.status.items()}
         stop.set()
         robot_summary = await asyncio.wait_for(robot_task, 10)
-        await asyncio.wait_for(daemon_task, 10)
+        stop_daemon(daemon_proc, out)
         for s in subs:
             s.undeclare()
         pub.close()
-        fetches = [f for f in robot_summary["fetches"] if robot_t0 + f["t_start"] < t_end]
-        summary = summarise(obs, fetches, robot_t0, t_end, t_start, args.mode)
+        fetches = [f for f in robot_summary["fetches"] if f["t_start_wall"] < t_end]
+        summary = summarise(obs, fetches, t_end, t_start, args.mode)
+        # Overruns: times the robot's real-time loop fell behind and skipped ahead (a stalled machine).
         summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
-                       daemon_status=status.get("demo"))
+                       daemon_status=status.get("demo"), robot_overruns=robot_summary["overruns"])
         plot(obs, out / "probabilities.png")
         if args.record and robot.recorder is not None:
             try:
@@ -421,6 +487,9 @@ async def demo(args: argparse.Namespace) -> dict:
         stop_source.set()
         if source_thread is not None:
             source_thread.join(timeout=5)
+        if daemon_proc is not None and daemon_proc.poll() is None:
+            daemon_proc.kill()
+            daemon_proc.wait()
         for z in sessions:
             z.close()
         router.close()
