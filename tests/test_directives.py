@@ -77,6 +77,30 @@ def test_abstentions_age_evidence_out():
     assert 0 < ev.e < 0.05 * high
 
 
+def test_batch_commits_equal_the_live_steps():
+    """The offline searches' batch replay commits where the live steps do, with the same state."""
+    rng = np.random.default_rng(3)
+    n = 4000
+    # Slow drifts of intention and rest with noise, and runs of abstentions.
+    p_right = np.clip(0.5 + 0.45 * np.sin(np.arange(n) / 170.0) + rng.normal(0, 0.15, n), 0.0, 1.0)
+    p_rest = np.clip(0.5 + 0.5 * np.cos(np.arange(n) / 90.0) + rng.normal(0, 0.1, n), 0.0, 1.0)
+    p = np.column_stack([1.0 - p_right, p_right])
+    p[rng.random(n) < 0.02] = np.nan
+    p[1200:1300] = np.nan
+    for commit, gate in ((0.4, 0.0), (0.8, 1.0), (1.5, np.inf)):
+        args = dict(tau_s=0.3, reject=0.5 * commit, commit=commit, dwell_s=0.1, refractory_s=1.0, rest_gate=gate)
+        live, batch = EvidencePolicy(FS, **args), EvidencePolicy(FS, **args)
+        stepped = []
+        for k in range(n):
+            ok = bool(np.isfinite(p[k, 0]))
+            _, d = live.step(p[k] if ok else None, float(p_rest[k]), None if ok else Reason.INVALID_WINDOW, k, None)
+            if d is not None:
+                stepped.append((k, d.side))
+        assert len(stepped) >= 3  # the stream commits, so the comparison means something
+        assert batch.commits(p, p_rest) == stepped
+        assert (batch.e, batch.r, batch.n, batch.armed, batch.held) == (live.e, live.r, live.n, live.armed, live.held)
+
+
 def test_cue_vocabulary():
     assert cue_kind("go") == "go" and cue_kind("LEFT") == "left" and cue_kind("right") == "right"
     assert cue_kind("rest") is None and cue_kind("T0") is None

@@ -199,7 +199,7 @@ def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, 
     the model's other levels) then replays its probabilities at each commit level, with the
     rejection level at ``reject_ratio`` x commit (as the training's search).
     """
-    from daemon.core.decision import EvidencePolicy, Reason, effective
+    from daemon.core.decision import EvidencePolicy, effective
     from daemon.offline.outcomes import Event, recording_outcomes
 
     t, p, pr = stream_probabilities(model, recording, chunk)
@@ -208,13 +208,7 @@ def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, 
     for c in commits:
         pol = EvidencePolicy(model.engine.dsp.sfreq, d.tau_s, reject_ratio * c, c, d.dwell_s, d.refractory_s,
                              d.rest_gate)
-        events = []
-        for i in range(len(t)):
-            ok = bool(np.isfinite(p[i, 0]))
-            _, dv = pol.step(p[i] if ok else None, float(pr[i]) if ok else 0.0,
-                             None if ok else Reason.INVALID_WINDOW, i, None)
-            if dv is not None:
-                events.append(Event(float(t[i]), dv.side))
+        events = [Event(float(t[i]), side) for i, side in pol.commits(p, pr)]
         o = recording_outcomes(events, recording)
         out.append({"commit": float(c), "directive_accuracy": o["directive_accuracy"],
                     "false_directives_per_min": o["false_directives_per_min"]})

@@ -437,20 +437,14 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,
                   refr: float) -> PolicyCandidate:
     """Run the live evidence policy over each held-out segment and pool the outcome counts."""
-    from daemon.core.decision import EvidencePolicy, Reason
+    from daemon.core.decision import EvidencePolicy
     from daemon.offline.outcomes import Event, outcomes
 
     n = correct = false = 0
     rest_min = 0.0
     for t, p, trials, rest, dur in segs:
         pol = EvidencePolicy(fs, tau, reject, commit, dwell, refr, gate)
-        events = []
-        for j in range(len(t)):
-            ok = bool(np.isfinite(p[j, 0]))
-            _, d = pol.step(p[j, :2] if ok else None, float(p[j, 2]) if ok else 0.0,
-                            None if ok else Reason.INVALID_WINDOW, j, None)
-            if d is not None:
-                events.append(Event(float(t[j]), d.side))
+        events = [Event(float(t[j]), side) for j, side in pol.commits(p[:, :2], p[:, 2])]
         o = outcomes(events, trials, rest, dur)
         n += o["n_trials"]
         correct += o["n_correct"]

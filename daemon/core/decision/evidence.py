@@ -62,21 +62,20 @@ class EvidencePolicy:
         self.held: int | None = None  # sample count since which the commit condition holds
         self.last_commit = -math.inf
         self.n = 0
+        self.ready = False  # the commit condition (|E| >= commit, R <= rest_gate) at the last sample
 
     @property
     def side(self) -> int:
         return int(self.e > 0)
 
-    def step(self, p: np.ndarray | None, p_rest: float, abstain: Reason | None,
-             position: int, t: float | None) -> tuple[DecisionOutput, Directive | None]:
-        """One output sample: ``p`` = [p_left, p_right] given intention, or an abstention."""
+    def _advance(self, z: float, p_rest: float, lr: float, valid: bool) -> bool:
+        """The state machine, one output sample: ``z`` half the side log-odds, ``lr`` the rest
+        log-odds (ignored unless ``valid``). True when sign(E) commits at this sample."""
         self.n += 1
         a = self.a
-        valid = abstain is None and p is not None
         if valid:
-            z = float(logit(p[1]) - logit(p[0])) / 2.0
             self.e = a * self.e + (1.0 - a) * (1.0 - p_rest) * z
-            self.r = a * self.r + (1.0 - a) * float(logit(p_rest))
+            self.r = a * self.r + (1.0 - a) * lr
         else:
             self.e *= a
             self.r *= a
@@ -88,22 +87,55 @@ class EvidencePolicy:
             if self.rise is None:
                 self.rise = self.n
             self.armed[1 - s] = True  # the other side re-arms when the sign flips
-        ready = mag >= self.commit and self.r <= self.rest_gate
-        self.held = (self.held or self.n) if ready else None
-        directive = None
+        self.ready = mag >= self.commit and self.r <= self.rest_gate
+        self.held = (self.held or self.n) if self.ready else None
         if (valid and self.held is not None and self.armed[s]
                 and (self.n - self.held) / self.fs >= self.dwell_s
                 and (self.n - self.last_commit) / self.fs >= self.refractory_s):
             self.armed[s] = False
             self.last_commit = self.n
+            return True
+        return False
+
+    def step(self, p: np.ndarray | None, p_rest: float, abstain: Reason | None,
+             position: int, t: float | None) -> tuple[DecisionOutput, Directive | None]:
+        """One output sample: ``p`` = [p_left, p_right] given intention, or an abstention."""
+        valid = abstain is None and p is not None
+        z = lr = 0.0
+        if valid:
+            z = float(logit(p[1]) - logit(p[0])) / 2.0
+            lr = float(logit(p_rest))
+        committed = self._advance(z, p_rest, lr, valid)
+        s, mag = self.side, abs(self.e)
+        directive = None
+        if committed:
             rise = self.rise if self.rise is not None else self.n
             directive = Directive(SIDES[s], float(p[s]), mag, (self.n - rise) / self.fs, position, t=t)
         if not valid:
             return DecisionOutput(Side.NONE, abstain or Reason.INVALID_WINDOW, None, None, 0, 0), directive
-        if ready:
+        if self.ready:
             label, reason = SIDES[s], Reason.OK
         elif mag < self.reject:
             label, reason = Side.NONE, Reason.BELOW_THRESHOLD
         else:
             label, reason = Side.NONE, Reason.NO_MAJORITY
         return DecisionOutput(label, reason, float(p[0]), float(p[1]), 0, 0), directive
+
+    def commits(self, p: np.ndarray, p_rest: np.ndarray) -> list[tuple[int, Side]]:
+        """Feed a whole sequence; the (row, side) of every directive, as :meth:`step` would commit them.
+
+        ``p`` holds rows [p_left, p_right] (NaN: an abstention), ``p_rest`` the rest probability
+        of each row. The log-odds are computed for all rows at once, then the same state machine
+        runs row by row: the offline searches replay the live policy at a fraction of the cost.
+        """
+        p = np.asarray(p, dtype=np.float64)
+        valid = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])
+        with np.errstate(invalid="ignore"):
+            z = (logit(p[:, 1]) - logit(p[:, 0])) / 2.0
+            lr = logit(p_rest)
+        pr = np.where(valid, p_rest, 0.0)
+        out = []
+        for j, (zj, prj, lrj, ok) in enumerate(zip(z.tolist(), pr.tolist(), lr.tolist(), valid.tolist(), strict=True)):
+            if self._advance(zj, prj, lrj, ok):
+                out.append((j, SIDES[self.side]))
+        return out
