@@ -25,6 +25,7 @@ from daemon.core.features import (
     IncrementalTangent,
     SlidingCovariance,
     TangentSpace,
+    positive_definite,
     regularize,
     ridge,
     upper,
@@ -328,7 +329,7 @@ class StreamEngine:
             return proba, ok, flat
         if self.evaluator.input_kind == "matrix":
             c = covs[ok]
-            valid = np.linalg.eigvalsh(c)[:, 0] > 0
+            valid = positive_definite(np.linalg.eigvalsh(c))
             sel = np.flatnonzero(ok)[valid]
             if sel.size:
                 proba[sel] = self.evaluator.predict_proba(c[valid])

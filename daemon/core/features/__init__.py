@@ -10,7 +10,13 @@ from daemon.core.features.covariance import (
     window_covariance,
 )
 from daemon.core.features.incremental import IncrementalTangent
-from daemon.core.features.tangent import TangentSpace, spd_function, unupper, upper
+from daemon.core.features.tangent import (
+    TangentSpace,
+    positive_definite,
+    spd_function,
+    unupper,
+    upper,
+)
 
 __all__ = [
     "IncrementalTangent",
@@ -18,6 +24,7 @@ __all__ = [
     "SlidingCovariance",
     "TangentSpace",
     "covariance_from_sums",
+    "positive_definite",
     "regularize",
     "replacement_kernel",
     "ridge",

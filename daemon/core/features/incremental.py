@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from daemon.core.features.covariance import replacement_kernel
-from daemon.core.features.tangent import TangentSpace
+from daemon.core.features.tangent import TangentSpace, positive_definite
 
 COND_FLOOR = 1e-10  # w_min / w_max below this: recompute (the update's relative accuracy is |M|-based)
 
@@ -142,7 +142,7 @@ class IncrementalTangent:
         self.refreshes += 1
         t = self.tangent
         w, v = np.linalg.eigh(t.isqrt @ cov @ t.isqrt)
-        ok = bool(np.all(np.isfinite(w)) and w[0] > 0)
+        ok = bool(positive_definite(w))
         self._w = None
         if not ok:
             return

@@ -8,6 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
+# Smallest eigenvalue over largest below which a matrix counts as singular. A rank-deficient
+# covariance (a common average reference without regularisation) has a smallest eigenvalue of
+# rounding size, of either sign depending on the CPU's kernels; its log would be a huge,
+# meaningless feature. Regularised EEG covariances sit many decades above this.
+SPD_RCOND = 1e-12
+
+
+def positive_definite(w: np.ndarray) -> np.ndarray:
+    """Whether eigenvalues ``w`` (..., n), ascending as ``eigh`` returns them, are those of a
+    usable SPD matrix: all finite, the smallest above ``SPD_RCOND`` times the largest."""
+    return np.all(np.isfinite(w), axis=-1) & (w[..., 0] > SPD_RCOND * w[..., -1])
+
 
 def spd_function(m: np.ndarray, fn) -> np.ndarray:
     """Apply ``fn`` to the eigenvalues of symmetric matrices (..., n, n) (float64 ``eigh``)."""
@@ -65,12 +77,12 @@ class TangentSpace:
     def transform(self, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, n, n) covariances -> (B, n(n+1)/2) vectors and a (B,) validity mask.
 
-        A matrix whose whitened eigenvalues are not all finite and positive is invalid; its row
+        A matrix whose whitened eigenvalues are not :func:`positive_definite` is invalid; its row
         is NaN (never an exception: the live path abstains on it).
         """
         m = self.whiten(covs)
         w, v = np.linalg.eigh(m)
-        valid = np.all(np.isfinite(w), axis=-1) & (w[..., 0] > 0)
+        valid = positive_definite(w)
         logw = np.log(np.where(valid[:, None], w, 1.0))
         logm = (v * logw[:, None, :]) @ np.swapaxes(v, -1, -2)
         t = self.vectorize(logm)
