@@ -286,8 +286,10 @@ class PolicyGrid:
     dwells: tuple[float, ...] = (0.0, 0.25)
     refractory: tuple[float, ...] = (3.0,)
     max_false_per_min: float = 1.5
-    cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0)
-    cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0)
+    # Cued spans (s after the cue) up to the labelled extent of a trial: EEGMMIDB's 4 s of action
+    # and the 1 s after it that still labels windows (their 2-3 s hold the whole movement).
+    cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+    cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0, 5.0)
     cue_rules: tuple[str, ...] = ("mean_log_odds", "vote")  # daemon.core.decision.CueRule, simplest first
     folds: int = 4
     stride: int = 4
