@@ -7,8 +7,8 @@ calibration that trains a model when none is given (synthetic: on the session's 
 protocol), the daemon, and the MuJoCo robot adapter, all talking over real Zenoh sessions.
 The daemon is its own process (``intentd run`` on ``--out``/daemon.yaml, its log in
 ``--out``/daemon.log), as it is deployed: the robot's real-time loop and the source share
-this process, and the EEG processing runs beside them on the other core. Live decisions and robot state are shown on stderr; at
-the end a summary (accuracy, latency, fetches, the outcome metrics of the directives) is
+this process, and the EEG processing runs beside them on the other core. Live decisions and
+robot state are shown on stderr; at the end a summary (accuracy, latency, fetches, the outcome metrics of the directives) is
 printed as JSON and written with a GIF/MP4 of the robot and a plot of the probabilities
 against the cues.
 
@@ -285,7 +285,7 @@ def plot(obs: Observed, path: Path) -> None:
     plt.close(fig)
 
 
-DAEMON_ID = "demo"
+STREAM = DAEMON_ID = "demo"  # the one stream, and the daemon that serves it
 READY_S = 60.0  # for the daemon process to start and declare its token
 
 
@@ -412,14 +412,14 @@ async def demo(args: argparse.Namespace) -> dict:
             from daemon.datasets import load_eegmmidb
 
             rec = load_eegmmidb(args.subject, [11], args.data_path)[0]
-            pub = StreamPublisher(src_z, prefix, recording_stream_info(rec, "demo"))
+            pub = StreamPublisher(src_z, prefix, recording_stream_info(rec, STREAM))
 
             def produce() -> None:
                 replay(rec, pub, chunk=16, stop=stop_source)
         else:
             from adapters.sources.synthetic import stream_synthetic, synthetic_stream_info
 
-            pub = StreamPublisher(src_z, prefix, synthetic_stream_info(gen, "demo"))
+            pub = StreamPublisher(src_z, prefix, synthetic_stream_info(gen, STREAM))
 
             def produce() -> None:
                 stream_synthetic(gen, pub, chunk=16, stop=stop_source, go_cues=cued)
@@ -458,7 +458,7 @@ async def demo(args: argparse.Namespace) -> dict:
         source_thread.join(timeout=5)
         # The daemon's account of the stream once the source is quiet: its next status message.
         t_quiet = time.time()
-        while obs.status.get("demo", (0.0, None))[0] < t_quiet and time.time() < t_quiet + 3.0 / cfg.service.status_hz:
+        while obs.status.get(STREAM, (0.0, None))[0] < t_quiet and time.time() < t_quiet + 3.0 / cfg.service.status_hz:
             await asyncio.sleep(0.05)
         status = {name: s for name, (_, s) in obs.status.items()}
         stop.set()
@@ -471,7 +471,7 @@ async def demo(args: argparse.Namespace) -> dict:
         summary = summarise(obs, fetches, t_end, t_start, args.mode)
         # Overruns: times the robot's real-time loop fell behind and skipped ahead (a stalled machine).
         summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
-                       daemon_status=status.get("demo"), robot_overruns=robot_summary["overruns"])
+                       daemon_status=status.get(STREAM), robot_overruns=robot_summary["overruns"])
         plot(obs, out / "probabilities.png")
         if args.record and robot.recorder is not None:
             try:
