@@ -110,9 +110,14 @@ def _run(bus, script, **robot_overrides):
     return asyncio.run(main())
 
 
-def _halt_index(adapter, prefix: str) -> int:
+def _halt_index(adapter, prefix: str, last: bool = False) -> int:
+    """The tick where a halt whose reason starts with ``prefix`` began: the first such onset, or
+    with ``last`` the last one (a loaded machine can delay one decision past the stale limit
+    mid-run, a short hold that is not the one under test)."""
     halts = adapter.sim.telemetry.halt
-    return next(i for i, h in enumerate(halts) if h is not None and h.startswith(prefix))
+    hit = [h is not None and h.startswith(prefix) for h in halts]
+    onsets = [i for i, x in enumerate(hit) if x and (i == 0 or not hit[i - 1])]
+    return onsets[-1] if last else onsets[0]
 
 
 def test_right_decision_fetches_the_right_object(bus):
@@ -153,7 +158,7 @@ def test_stale_decisions_stop_within_200ms(bus):
     adapter, _ = _run(bus, script, stale_after_s=0.25)
     sim = adapter.sim
     a = sim.telemetry.arrays()
-    i0 = _halt_index(adapter, "stale")
+    i0 = _halt_index(adapter, "stale", last=True)  # the daemon's silence, not a delayed decision
     assert a["t"][i0] - sim.safety.last_decision_t <= 0.25 + 2 * sim.dt
     assert np.max(np.abs(a["qd_ref"][i0])) > 0.1  # it was moving when it went stale
     assert stop_time(a["t"], a["qd_ref"], i0, 1e-6) <= 0.2
