@@ -4,6 +4,7 @@ exactly one directive per cue marker and nothing else (loopback router, real ses
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 
 import numpy as np
@@ -130,3 +131,46 @@ def test_self_paced_directives_are_the_engines_commits_once_each(tmp_path):
     assert all(x.mode == "self_paced" and x.cue is None for x in dirs)
     assert [x.t_source for x in dirs] == [T0 + s / FS for _, s, _ in want]
     assert status.directives == len(want) and status.cues == 0  # markers are no cues self-paced
+
+
+def _feed(sess, data, start: int, stop: int) -> list:
+    """Chunks ``[start, stop)`` of ``data`` into a StreamSession; the directives they produced."""
+    from daemon.wire.eeg import EegChunk
+
+    out = []
+    for a in range(start, stop, CHUNK):
+        chunk = EegChunk(seq=a, t0=T0 + a / FS, desc_id=sess.info.desc_id, data=data[a : a + CHUNK].astype(np.float32))
+        res = sess.on_chunk(chunk, received=T0 + a / FS)
+        out += list(res.directives) if res is not None else []
+    return out
+
+
+def test_a_reload_inside_a_cues_span_still_answers_it_once():
+    """A model hot swap (same DSP, and a DSP change that rebuilds the engine) or a decision
+    reload between a cue and the end of its span: the cue is answered once, not lost."""
+    from daemon.config.engine import DecisionConfig
+    from daemon.service.stream_session import StreamSession
+    from daemon.wire import Marker
+
+    d = synthetic(n_trials=4, seed=5)
+    data = np.concatenate([d.data, d.data[: int(3 * FS)]])
+    onsets = [int(np.flatnonzero(d.trials == k)[0]) for k in range(4)]
+    model = tiny_model()
+    other_dsp = dataclasses.replace(model, engine=model.engine.model_copy(
+        update={"dsp": model.engine.dsp.model_copy(update={"order": model.engine.dsp.order + 1})}))
+    cued = DecisionConfig(mode="cued", cue_span_s=(0.5, 2.0))
+    reloads = [
+        lambda s: s.set_model(tiny_model()),  # same DSP: the signal state is kept
+        lambda s: s.set_model(other_dsp),  # another DSP: the engine is rebuilt
+        lambda s: s.set_decision(cued.model_copy(update={"cue_span_s": (0.5, 2.5)}), 1),
+    ]
+    for reload in reloads:
+        sess = StreamSession("s1", model, cued, "d1")
+        sess.on_info(make_stream_info("s1", list(CHANNELS), FS))
+        a = onsets[1]
+        dirs = _feed(sess, data, 0, a - a % CHUNK)
+        assert sess.on_marker(Marker(label="right", t=T0 + a / FS))
+        dirs += _feed(sess, data, a - a % CHUNK, a - a % CHUNK + 4 * CHUNK)  # 0.4 s into the span
+        reload(sess)
+        dirs += _feed(sess, data, a - a % CHUNK + 4 * CHUNK, len(data) - CHUNK)
+        assert [(x.cue, x.t_cue) for x in dirs] == [("right", T0 + a / FS)]

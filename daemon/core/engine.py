@@ -305,8 +305,16 @@ class StreamEngine:
         return self.policy.stage
 
     def replace_decision(self, decision: DecisionConfig) -> None:
-        """New decision settings (config reload) without losing the signal state."""
+        """New decision settings (config reload) without losing the signal state or the cues
+        waiting for an answer (dropped if the new settings are not cued)."""
+        pending = self.policy.pending_cues()
         self.policy = DecisionPolicy(decision, self.engine.dsp.sfreq, self.has_rest, self.engine.decision)
+        for t, label in pending:
+            self.policy.cue(label, t)
+
+    def pending_cues(self) -> list[tuple[float, str]]:
+        """Cued mode: the cues registered and not yet answered, as (t, label)."""
+        return self.policy.pending_cues()
 
     def cue(self, label: str, t: float) -> bool:
         """Cued mode: a cue marker at source time ``t`` (see :class:`~daemon.core.decision.DecisionPolicy`).

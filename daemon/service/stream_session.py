@@ -109,8 +109,10 @@ class StreamSession:
             self._t_ref = None
 
     def set_model(self, model: Model) -> None:
-        """Hot swap (reload). Signal state is kept when the DSP/feature settings are the same."""
+        """Hot swap (reload). Signal state is kept when the DSP/feature settings are the same;
+        cues waiting for an answer are kept either way (answered from the new model's outputs)."""
         old = self.engine
+        pending = old.pending_cues() if old is not None else []
         self.model = model
         if old is not None and self.info is not None and old.model.engine.dsp == model.engine.dsp \
                 and old.model.engine.features == model.engine.features \
@@ -118,9 +120,12 @@ class StreamSession:
             self.engine = self.engine_factory(model, self.info.sfreq, self.decision_cfg, fast=self.fast)
             # Buffered samples survive; the vote queue starts afresh (votes were the old model's).
             self.engine.chain, self.engine.cov = old.chain, old.cov
+            for t, label in pending:
+                self.engine.cue(label, t)
             self.error = None
             return
         self.error = None
+        self._early_cues.extend((label, t) for t, label in pending)
         self._build()
 
     def set_decision(self, decision: DecisionConfig, publish_every: int) -> None:

@@ -127,6 +127,11 @@ class DecisionPolicy:
             self.dropped_cues += 1
         return True
 
+    def pending_cues(self) -> list[tuple[float, str]]:
+        """The cues still waiting for their answer, as (t, label): a policy that replaces this
+        one takes them over (:meth:`cue`), so a reload answers every cue exactly once."""
+        return list(self.pending)
+
     def step(self, p: np.ndarray | None, p_rest: float, abstain: Reason | None, position: int,
              t: float) -> tuple[DecisionOutput, list[Directive]]:
         self.n += 1
