@@ -463,7 +463,7 @@ async def demo(args: argparse.Namespace) -> dict:
         status = {name: s for name, (_, s) in obs.status.items()}
         stop.set()
         robot_summary = await asyncio.wait_for(robot_task, 10)
-        stop_daemon(daemon_proc, out)
+        await asyncio.to_thread(stop_daemon, daemon_proc, out)  # its wait must not block the loop
         for s in subs:
             s.undeclare()
         pub.close()
