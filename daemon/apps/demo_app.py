@@ -8,9 +8,9 @@ protocol), the daemon, and the MuJoCo robot adapter, all talking over real Zenoh
 The daemon is its own process (``intentd run`` on ``--out``/daemon.yaml, its log in
 ``--out``/daemon.log), as it is deployed: the robot's real-time loop and the source share
 this process, and the EEG processing runs beside them on the other core. Live decisions and
-robot state are shown on stderr; at the end a summary (accuracy, latency, fetches, the outcome metrics of the directives) is
-printed as JSON and written with a GIF/MP4 of the robot and a plot of the probabilities
-against the cues.
+robot state are shown on stderr; at the end a summary (accuracy, latency, fetches, the
+outcome metrics of the directives) is printed as JSON and written with a GIF/MP4 of the robot
+and a plot of the probabilities against the cues.
 
 The robot acts only on directives. ``--mode cued`` (the default, the study's online protocol):
 the source publishes a ``go`` cue at each movement onset and the daemon answers each go cue
@@ -460,7 +460,6 @@ async def demo(args: argparse.Namespace) -> dict:
         t_quiet = time.time()
         while obs.status.get(STREAM, (0.0, None))[0] < t_quiet and time.time() < t_quiet + 3.0 / cfg.service.status_hz:
             await asyncio.sleep(0.05)
-        status = {name: s for name, (_, s) in obs.status.items()}
         stop.set()
         robot_summary = await asyncio.wait_for(robot_task, 10)
         await asyncio.to_thread(stop_daemon, daemon_proc, out)  # its wait must not block the loop
@@ -471,7 +470,7 @@ async def demo(args: argparse.Namespace) -> dict:
         summary = summarise(obs, fetches, t_end, t_start, args.mode)
         # Overruns: times the robot's real-time loop fell behind and skipped ahead (a stalled machine).
         summary.update(model=str(model_path), source=args.dataset, duration_s=t_end - t_start,
-                       daemon_status=status.get(STREAM), robot_overruns=robot_summary["overruns"])
+                       daemon_status=obs.status.get(STREAM, (0.0, None))[1], robot_overruns=robot_summary["overruns"])
         plot(obs, out / "probabilities.png")
         if args.record and robot.recorder is not None:
             try:
