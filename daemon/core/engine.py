@@ -309,12 +309,16 @@ class StreamEngine:
         waiting for an answer (dropped if the new settings are not cued)."""
         pending = self.policy.pending_cues()
         self.policy = DecisionPolicy(decision, self.engine.dsp.sfreq, self.has_rest, self.engine.decision)
-        for t, label in pending:
-            self.policy.cue(label, t)
+        self.take_cues(pending)
 
     def pending_cues(self) -> list[tuple[float, str]]:
         """Cued mode: the cues registered and not yet answered, as (t, label)."""
         return self.policy.pending_cues()
+
+    def take_cues(self, pending: list[tuple[float, str]]) -> None:
+        """Take over the :meth:`pending_cues` of the policy or engine this one replaces."""
+        for t, label in pending:
+            self.cue(label, t)
 
     def cue(self, label: str, t: float) -> bool:
         """Cued mode: a cue marker at source time ``t`` (see :class:`~daemon.core.decision.DecisionPolicy`).

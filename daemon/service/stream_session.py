@@ -120,8 +120,7 @@ class StreamSession:
             self.engine = self.engine_factory(model, self.info.sfreq, self.decision_cfg, fast=self.fast)
             # Buffered samples survive; the vote queue starts afresh (votes were the old model's).
             self.engine.chain, self.engine.cov = old.chain, old.cov
-            for t, label in pending:
-                self.engine.cue(label, t)
+            self.engine.take_cues(pending)
             self.error = None
             return
         self.error = None
