@@ -243,3 +243,5 @@ robot:  # robot adapter
   record_fps: 15.0
   # multisamples per pixel when rendering (0: off, about 2x faster under OSMesa) (int; >= 0, <= 16)
   record_antialias: 4
+  # render shadows (off: about 5x faster under OSMesa, where they cost most of a frame) (bool)
+  record_shadows: true

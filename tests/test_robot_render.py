@@ -45,6 +45,10 @@ plain = FrameRecorder(sim.model, 160, 120, fps=5.0, antialias=0)
 plain.snapshots = rec.snapshots
 smooth, jagged = rec.render()[-1].astype(float), plain.render()[-1].astype(float)
 print(sim.model.vis.quality.offsamples, abs(smooth - jagged).mean())
+unshaded = FrameRecorder.from_config(sim.model, RobotConfig(record_width=160, record_height=120, record_antialias=0,
+                                                            record_shadows=False))
+unshaded.snapshots = rec.snapshots
+print(unshaded.render()[-1].astype(float).mean() - jagged.mean())
 print(len(rec.snapshots))
 """
 
@@ -64,12 +68,14 @@ def test_renders_frames_offscreen(tmp_path):
         capture_output=True, text=True, timeout=300, env=_env(), cwd=ROOT,
     )
     assert proc.returncode == 0, f"rendering with OSMesa failed:\n{proc.stdout}\n{proc.stderr}"
-    *_, aa, count = proc.stdout.strip().splitlines()
+    *_, aa, brighter, count = proc.stdout.strip().splitlines()
     n = int(count)
     assert n == 5
     # Without multisampling only edges change, and the model's own setting (4) is left as it was.
     samples, diff = aa.split()
     assert samples == "4" and 0 < float(diff) < 3
+    # robot.record_shadows: false (the demo's setting) leaves the shadowed floor lit.
+    assert float(brighter) > 2, brighter
     pngs = sorted((tmp_path / "frames").glob("frame_*.png"))
     assert len(pngs) == n
     frames = [iio.imread(p) for p in pngs]

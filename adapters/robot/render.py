@@ -31,10 +31,12 @@ class FrameRecorder:
         camera: str = NAMES["camera"],
         max_frames: int = 5000,
         antialias: int | None = None,
+        shadows: bool = True,
     ) -> None:
         self.model = model
         self.width, self.height, self.fps = width, height, fps
         self.antialias = antialias  # multisamples; None keeps the model's <quality offsamples>
+        self.shadows = shadows  # shadow maps are most of a software-rendered frame's cost
         self.camera = camera if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) >= 0 else -1
         self.max_frames = max_frames
         self.snapshots: list[np.ndarray] = []
@@ -43,7 +45,8 @@ class FrameRecorder:
     @classmethod
     def from_config(cls, model: mujoco.MjModel, rc: RobotConfig) -> FrameRecorder:
         """A recorder with the ``robot.record_*`` settings."""
-        return cls(model, rc.record_width, rc.record_height, rc.record_fps, antialias=rc.record_antialias)
+        return cls(model, rc.record_width, rc.record_height, rc.record_fps, antialias=rc.record_antialias,
+                   shadows=rc.record_shadows)
 
     def capture(self, data: mujoco.MjData) -> bool:
         """Store a snapshot if a frame is due at ``data.time``; True if one was stored."""
@@ -69,6 +72,7 @@ class FrameRecorder:
                 data.qpos[:] = qpos
                 mujoco.mj_forward(self.model, data)
                 renderer.update_scene(data, camera=self.camera)
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
                 frames.append(renderer.render().copy())
             return frames
         finally:

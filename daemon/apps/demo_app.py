@@ -366,9 +366,9 @@ async def demo(args: argparse.Namespace) -> dict:
         decision = base.engine.decision.model_copy(update={"mode": "cued" if cued else "self_paced"})
         cfg = base.model_copy(update={
             "bus": bus,
-            # A small GIF without multisampling: OSMesa renders it in half the time.
+            # A small GIF without multisampling or shadows: OSMesa renders it ~10x faster.
             "robot": base.robot.model_copy(update={"record_fps": 10.0, "record_width": 320, "record_height": 240,
-                                                   "record_antialias": 0, **DEMO_ROBOT}),
+                                                   "record_antialias": 0, "record_shadows": False, **DEMO_ROBOT}),
             "service": base.service.model_copy(update={"default_model": str(model_path.resolve()),
                                                        "model_dir": str(out.resolve()),
                                                        "cue_markers": cue_markers, "daemon_id": DAEMON_ID,

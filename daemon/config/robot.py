@@ -130,6 +130,9 @@ class RobotConfig(Section):
     record_antialias: int = Field(
         4, ge=0, le=16, description="multisamples per pixel when rendering (0: off, about 2x faster under OSMesa)"
     )
+    record_shadows: bool = Field(
+        True, description="render shadows (off: about 5x faster under OSMesa, where they cost most of a frame)"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:
