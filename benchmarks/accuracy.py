@@ -15,7 +15,10 @@ Every method is scored on run 11 on the cue span (windows whose newest sample is
 cue and the end of the task); intentd also reports its own span (the labelling it chose) and
 decision-level accuracy, and the outcome metrics (:mod:`daemon.offline.outcomes`) of its
 directives in both modes (``outcomes_self_paced``, ``outcomes_cued``); ``--no-rest`` trains
-today's binary model (study policy) instead of the two-stage model with a rest stage.
+today's binary model (study policy) instead of the two-stage model with a rest stage. As
+``intentd train``, the grid search's model may pool a cross-subject prior (the other subjects'
+runs 3 + 7 under ``--data-path``, :mod:`daemon.offline.prior`) when leave-one-run-out CV
+inside runs 3 + 7 chooses it; ``--no-prior`` trains without.
 Prints one JSON object per subject, then the means.
 
 Usage: ``python benchmarks/accuracy.py [--data-path ../shared/data] [--subjects 1,2,3,4] [--select pipelines]``
@@ -37,6 +40,7 @@ from daemon.datasets import load_eegmmidb
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.evaluation import score, stream_run
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
+from daemon.offline.prior import eegmmidb_sources
 from daemon.offline.training import train_selected, train_subject
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -46,7 +50,7 @@ OUTCOME_KEYS = ("directive_accuracy", "directive_wrong_rate", "directive_none_ra
                 "false_directives_per_min", "itr_bits_per_min")
 
 
-def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid") -> dict:
+def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid", prior: bool = True) -> dict:
     train = load_eegmmidb(subject, [3, 7], data)
     test = load_eegmmidb(subject, [11], data)[0]
     engine = parse_config({}, {}).engine
@@ -54,7 +58,9 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
     if select == "pipelines":
         st = train_selected(train, engine, provenance=prov)
     else:
-        st = train_subject(train, engine, provenance=prov, rest=rest)
+        # As `intentd train`: the other subjects' runs 3 + 7 under the data path are the prior candidates.
+        sources = eegmmidb_sources(data, [3, 7], exclude=subject) if prior else None
+        st = train_subject(train, engine, provenance=prov, rest=rest, prior_sources=sources or None)
     model = st.result.model
     run = stream_run(model, test, chunk=16)
     samples = run.samples
@@ -86,6 +92,8 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
             "chosen": best,
             "n_support_vectors": int(model.params["support_vectors"].shape[0]) if "support_vectors" in model.params
             else None,
+            "prior": {k: model.provenance["prior_cv"][k] for k in ("subjects", "chosen_weight", "C")}
+            if "prior_cv" in model.provenance else None,
             "policy": run.policy.value,
             "decision_levels": model.engine.decision.model_dump(
                 include={"tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s"}),
@@ -100,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data-path", type=Path, default=DEFAULT_DATA)
     p.add_argument("--subjects", default="1,2,3,4")
     p.add_argument("--no-rest", action="store_true", help="train binary models (no rest stage): today's pipeline")
+    p.add_argument("--no-prior", action="store_true",
+                   help="no cross-subject prior (by default, as `intentd train`, the other subjects under --data-path)")
     p.add_argument("--select", choices=("grid", "pipelines"), default="grid",
                    help="intentd's training: the SVM grid search (default, `intentd train`'s) or pipeline selection")
     args = p.parse_args(argv)
@@ -107,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     with threadpool_limits(1):
         for s in (int(v) for v in args.subjects.split(",")):
             t0 = time.perf_counter()
-            row = one_subject(s, args.data_path, rest=not args.no_rest, select=args.select)
+            row = one_subject(s, args.data_path, rest=not args.no_rest, select=args.select, prior=not args.no_prior)
             row["seconds_total"] = time.perf_counter() - t0
             print(json.dumps(row), flush=True)
             rows.append(row)

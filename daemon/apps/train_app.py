@@ -16,8 +16,18 @@ from threadpoolctl import threadpool_limits
 
 from daemon.config import load_config
 from daemon.core.model import save_model
+from daemon.datasets import DatasetError
 from daemon.offline.candidates import DEFAULT_PIPELINES
-from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
+from daemon.offline.inputs import (
+    DEFAULT_DATA_PATH,
+    add_data_arguments,
+    describe,
+    eprint,
+    load_inputs,
+    parse_runs,
+    progress_bar,
+)
+from daemon.offline.prior import MAX_PRIOR_SUBJECTS, eegmmidb_sources
 from daemon.offline.search import SearchSpace
 from daemon.offline.training import train_selected, train_subject
 
@@ -61,9 +71,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate bands of the rest stage's own branch, chosen by grouped CV against the "
                              "left/right features (e.g. 8-30,4-40; default: none, the rest stage reads the "
                              "left/right features)")
+    parser.add_argument("--prior-subjects", default="auto", metavar="auto|none|N,N",
+                        help="EEGMMIDB subjects whose re-centred windows may be pooled with this subject's "
+                             "(a cross-subject prior; leave-one-run-out CV chooses its weight or none). auto: "
+                             f"every other subject with the prior runs under --prior-data-path, at most "
+                             f"{MAX_PRIOR_SUBJECTS} (grid search, two or more training runs)")
+    parser.add_argument("--prior-data-path", metavar="DIR",
+                        help="where the prior subjects are (default: --data-path with --dataset eegmmidb, "
+                             "else no prior)")
+    parser.add_argument("--prior-runs", default=None, metavar="R,R",
+                        help="the prior subjects' runs (default: --runs with --dataset eegmmidb, else 3,7)")
     parser.add_argument("--cue-offset", type=float, default=0.0, metavar="S",
                         help="cued mode's live cue relative to each left/right event, in s: 0 when those markers "
                              "are the cues, the go delay when go markers are (intentd protocol --go-after)")
+
+
+def prior_sources(args: argparse.Namespace) -> dict[str, list] | None:
+    """The prior subjects' recordings named by ``--prior-*`` (None: no prior)."""
+    choice = args.prior_subjects.strip().lower()
+    eegmmidb = args.dataset == "eegmmidb"
+    path = args.prior_data_path or ((args.data_path or str(DEFAULT_DATA_PATH)) if eegmmidb else None)
+    if choice == "none" or (choice == "auto" and (path is None or args.select != "grid")):
+        return None
+    if args.select != "grid":
+        raise SystemExit("--prior-subjects needs --select grid")
+    if path is None:
+        raise SystemExit("--prior-subjects needs --prior-data-path with this --dataset")
+    runs = parse_runs(args.prior_runs or (args.runs if eegmmidb else "3,7"))
+    try:
+        listed = None if choice == "auto" else [int(v) for v in choice.split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"--prior-subjects must be auto, none or subject numbers, got {args.prior_subjects!r}") from None
+    try:
+        sources = eegmmidb_sources(path, runs, int(args.subject) if eegmmidb else None, listed)
+    except (DatasetError, ValueError) as exc:
+        raise SystemExit(f"intentd: error: prior: {exc}") from None
+    if sources:
+        eprint(f"prior candidates: {', '.join(sources)}, runs {','.join(map(str, runs))}")
+    return sources or None
 
 
 def space_of(args: argparse.Namespace) -> SearchSpace:
@@ -92,8 +137,10 @@ def run(args: argparse.Namespace) -> int:
             pipes = tuple(replace(p, channels=args.pipeline_channels) for p in DEFAULT_PIPELINES)
             st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
+            sources = prior_sources(args)
             st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest,
-                               cue_offset_s=args.cue_offset, rest_bands=_bands(args.rest_bands) if args.rest_bands else ())
+                               cue_offset_s=args.cue_offset, rest_bands=_bands(args.rest_bands) if args.rest_bands else (),
+                               prior_sources=sources)
     model_id = save_model(st.result.model, args.out)
     best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
     report = {
@@ -103,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         if "support_vectors" in st.result.model.params else None,
         ("grid" if args.select == "grid" else "candidates"): st.search.table(),
         # issue 12: 3-class vs two stages (grouped CV) and the decision levels chosen by CV
-        **{k: st.result.model.provenance[k] for k in ("rest_structure_cv", "rest_band_cv", "decision_search")
+        **{k: st.result.model.provenance[k] for k in ("prior_cv", "rest_structure_cv", "rest_band_cv", "decision_search")
            if k in st.result.model.provenance},
     }
     out = Path(args.report) if args.report else Path(str(args.out) + ".report.json")

@@ -165,6 +165,12 @@ def eegmmidb_path(data_path: str | Path, subject: int, run: int) -> Path:
     return Path(data_path) / _EEGMMIDB_DIR / f"S{subject:03d}" / f"S{subject:03d}R{run:02d}.edf"
 
 
+def eegmmidb_subjects(data_path: str | Path, runs: Iterable[int]) -> list[int]:
+    """EEGMMIDB subjects (ascending) whose files of every run in ``runs`` are under ``data_path``."""
+    runs = list(runs)
+    return [s for s in EEGMMIDB_SUBJECTS if runs and all(eegmmidb_path(data_path, s, r).is_file() for r in runs)]
+
+
 def load_eegmmidb(
     subject: int, runs: Iterable[int], data_path: str | Path
 ) -> list[Recording]:
@@ -454,6 +460,7 @@ __all__ = [
     "Recording",
     "concatenate",
     "eegmmidb_path",
+    "eegmmidb_subjects",
     "load_eegmmidb",
     "load_file",
     "load_npz",

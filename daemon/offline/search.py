@@ -358,12 +358,13 @@ class OutOfFold:
 
 
 def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
-                settle_s: float = 2.0, train_stride: int = 8) -> OutOfFold:
+                settle_s: float = 2.0, train_stride: int = 8, prior=None) -> OutOfFold:
     """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
 
-    Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages) on the other
-    blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and predicts
-    every window of the held-out block, labelled or not, so the policy runs on a realistic stream.
+    Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages, with the
+    cross-subject ``prior`` if the final fit has one) on the other blocks' labelled windows
+    (every ``train_stride``-th sample, as the final fit) and predicts every window of the
+    held-out block, labelled or not, so the policy runs on a realistic stream.
     """
     from daemon.core.engine import make_tangent, model_evaluator
     from daemon.offline.training import WindowSet, fit_windows
@@ -382,7 +383,7 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
         tr = np.flatnonzero((fold_of != b) & (y >= 0))[::every]
         if not {0, 1, 2} <= set(np.unique(y[tr]).tolist()):
             continue
-        res = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr]), channels, engine)
+        res = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr]), channels, engine, prior=prior)
         m = res.model
         ev = model_evaluator(m)
         te = np.flatnonzero(fold_of == b)
@@ -398,7 +399,7 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
-                    oof: OutOfFold | None = None, cue_offset_s: float = 0.0) -> DecisionSearch:
+                    oof: OutOfFold | None = None, cue_offset_s: float = 0.0, prior=None) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
@@ -410,7 +411,7 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     from daemon.offline.outcomes import clean_rest_of, trials_of
 
     grid = grid or PolicyGrid()
-    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s)
+    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior)
     segs = []
     for k, samples, p in oof.segments:
         rec = recordings[k]

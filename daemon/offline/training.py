@@ -98,13 +98,16 @@ def training_reference(covs: np.ndarray) -> np.ndarray:
 
 
 def fit_windows(
-    ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None
+    ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None,
+    prior=None,
 ) -> TrainResult:
     """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
 
     With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows and
     the left/right classifier on the others; with ``dsp.rest_band`` each stage on its own
-    branches' columns (``EngineConfig.stage_branches``).
+    branches' columns (``EngineConfig.stage_branches``). A ``prior``
+    (:class:`daemon.offline.prior.Prior`) is pooled into the left/right classifier's windows,
+    weighted; the rest stage and the reference use the new subject's windows only.
     """
     classes = set(np.unique(ws.y).tolist())
     if not {0, 1} <= classes or not classes <= {0, 1, 2}:
@@ -123,7 +126,13 @@ def fit_windows(
     n, nb = ws.covs.shape[-1], len(engine.branches)
     own, rest_branches = (branch_columns(n, b, nb) for b in engine.stage_branches)
     x_lr = stage_columns(x, own)
-    trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
+    if prior is None:
+        trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
+    else:
+        if nb > 1:
+            raise ValueError("a cross-subject prior needs single-branch features (no filter bank)")
+        xp, yp, gp, sw = prior.pooled(x_lr[lr], ws.y[lr], ws.groups[lr])
+        trained = fit_classifier(engine.classifier, xp, yp, gp, sample_weight=sw)
     rest = None
     if with_rest:
         rest = fit_classifier(rest_classifier(engine), stage_columns(x, rest_branches), rest_targets(ws.y), ws.groups)
@@ -131,6 +140,7 @@ def fit_windows(
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "n_windows": int(len(ws.y)),
         "n_trials": int(len(np.unique(ws.groups))),
+        **({"prior": prior.describe()} if prior is not None else {}),
         "versions": library_versions(),
         **(provenance or {}),
     }
@@ -141,13 +151,13 @@ def fit_windows(
 
 
 def fit_model(
-    items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None
+    items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None, prior=None
 ) -> TrainResult:
     chans = list(items[0].channels)
     for it in items[1:]:
         if list(it.channels) != chans:
             raise ValueError("all training recordings must have the same channels in the same order")
-    return fit_windows(windows_of(items, engine), chans, engine, provenance)
+    return fit_windows(windows_of(items, engine), chans, engine, provenance, prior)
 
 
 def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0,
@@ -196,6 +206,7 @@ class SubjectTraining:
 def train_subject(
     recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
     rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0, rest_bands: Sequence = (),
+    prior_sources: dict[str, Sequence] | None = None,
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -222,6 +233,10 @@ def train_subject(
     cue_offset_s : float
         Cued mode's cue relative to each left/right event (s): 0 when those markers are the
         cues, the go delay when go markers are (see :func:`daemon.offline.search.search_decision`).
+    prior_sources : dict of name -> recordings, optional
+        Other subjects' training runs: a cross-subject prior at the searched features, whose
+        weight (or none) leave-one-run-out CV chooses (:mod:`daemon.offline.prior`). It needs
+        at least two training runs; with one it is skipped (said in the provenance).
     """
     import time
 
@@ -254,6 +269,9 @@ def train_subject(
         **(provenance or {}),
     }
     with threadpool_limits(1):
+        prior = None
+        if prior_sources:
+            prior, engine, prov["prior_cv"] = _choose_prior(recs, engine, shift, prior_sources, progress)
         if with_rest:
             if progress:
                 progress("decision levels (out-of-fold)", 0, 1)
@@ -263,7 +281,7 @@ def train_subject(
                 engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
                 prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band),
                                         "candidates": rb.table()}
-            ds = search_decision(recs, engine, shift, policy_grid, cue_offset_s=cue_offset_s)
+            ds = search_decision(recs, engine, shift, policy_grid, cue_offset_s=cue_offset_s, prior=prior)
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
                 update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
@@ -276,8 +294,33 @@ def train_subject(
             if progress:
                 progress("decision levels (out-of-fold)", 1, 1)
         items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]
-        result = fit_model(items, engine, prov)
+        result = fit_model(items, engine, prov, prior)
     return SubjectTraining(result, found, time.perf_counter() - t0)
+
+
+def _choose_prior(recs: Sequence, engine: EngineConfig, shift: float, sources: dict[str, Sequence],
+                  progress=None) -> tuple[object, EngineConfig, dict]:
+    """(prior or None, engine with the chosen C, provenance) by leave-one-run-out CV."""
+    from daemon.offline.prior import choose_prior, prior_vectors
+
+    own = {r.source for r in recs if r.source}
+    for name, rs in sources.items():
+        if own & {r.source for r in rs}:
+            raise ValueError(f"prior subject {name} holds training recordings of this subject")
+    if len(recs) < 2:
+        return None, engine, {"skipped": "leave-one-run-out CV needs at least two training runs"}
+    if progress:
+        progress("cross-subject prior (leave one run out)", 0, 1)
+    pv = prior_vectors(list(sources.values()), list(sources), engine, recs[0].channels, shift)
+    choice = choose_prior(recs, engine, shift, pv)
+    prov = {"subjects": list(sources), "n_windows": int(len(pv.y)), "chosen_weight": choice.weight,
+            "C": choice.C, "candidates": choice.table()}
+    if progress:
+        progress("cross-subject prior (leave one run out)", 1, 1)
+    if choice.weight is None:
+        return None, engine, prov
+    clf = engine.classifier.model_copy(update={"C": choice.C})
+    return pv.with_weight(choice.weight), engine.model_copy(update={"classifier": clf}), prov
 
 
 def train_selected(

@@ -35,13 +35,20 @@ PARAM_SCHEMA: dict[str, dict[str, int]] = {
 
 
 def fit_classifier(
-    cfg: ClassifierConfig, x: np.ndarray, y: np.ndarray, groups: np.ndarray, covs: np.ndarray | None = None
+    cfg: ClassifierConfig, x: np.ndarray, y: np.ndarray, groups: np.ndarray, covs: np.ndarray | None = None,
+    sample_weight: np.ndarray | None = None,
 ) -> Trained:
-    """Fit the configured classifier on vectors ``x`` (or covariances ``covs`` for MDM)."""
+    """Fit the configured classifier on vectors ``x`` (or covariances ``covs`` for MDM).
+
+    ``sample_weight`` (per row of ``x``; the SVM and logistic regression only) weighs pooled
+    data, such as a cross-subject prior (:mod:`daemon.offline.prior`).
+    """
+    if sample_weight is not None and cfg.kind not in ("svm", "logreg"):
+        raise ValueError(f"sample weights need an svm or logreg classifier, not {cfg.kind!r}")
     if cfg.kind == "svm":
-        return fit_svm(x, y, groups, cfg.C, cfg.gamma, cfg.calibration_folds, cfg.seed)
+        return fit_svm(x, y, groups, cfg.C, cfg.gamma, cfg.calibration_folds, cfg.seed, sample_weight)
     if cfg.kind == "logreg":
-        return fit_logreg(x, y, cfg.C, cfg.seed)
+        return fit_logreg(x, y, cfg.C, cfg.seed, sample_weight)
     if cfg.kind == "mlp":
         return fit_mlp(x, y, cfg.hidden, cfg.seed)
     if cfg.kind == "forest":

@@ -7,10 +7,10 @@ import numpy as np
 from daemon.core.classifier.base import Trained, expit, two_columns
 
 
-def fit_logreg(x: np.ndarray, y: np.ndarray, c: float, seed: int) -> Trained:
+def fit_logreg(x: np.ndarray, y: np.ndarray, c: float, seed: int, sample_weight: np.ndarray | None = None) -> Trained:
     from sklearn.linear_model import LogisticRegression
 
-    est = LogisticRegression(C=c, max_iter=2000, random_state=seed).fit(x, y)
+    est = LogisticRegression(C=c, max_iter=2000, random_state=seed).fit(x, y, sample_weight=sample_weight)
     params = {"coef": est.coef_[0].astype(np.float64), "intercept": est.intercept_.astype(np.float64)}
     return Trained(est, params)
 

@@ -13,7 +13,8 @@ from daemon.core.classifier.base import Trained, expit, two_columns
 
 
 def fit_svm(
-    x: np.ndarray, y: np.ndarray, groups: np.ndarray, c: float, gamma: float | str, folds: int, seed: int
+    x: np.ndarray, y: np.ndarray, groups: np.ndarray, c: float, gamma: float | str, folds: int, seed: int,
+    sample_weight: np.ndarray | None = None,
 ) -> Trained:
     from sklearn.calibration import CalibratedClassifierCV
     from sklearn.model_selection import StratifiedGroupKFold
@@ -23,7 +24,7 @@ def fit_svm(
     est = CalibratedClassifierCV(
         SVC(kernel="rbf", C=c, gamma=gamma), method="sigmoid", cv=splits, ensemble=False
     )
-    est.fit(x, y)
+    est.fit(x, y, sample_weight=sample_weight)  # weights reach the SVC (C_i = C w_i) and the sigmoid
     cal = est.calibrated_classifiers_[0]
     svc: SVC = cal.estimator
     sig = cal.calibrators[0]

@@ -1,0 +1,183 @@
+"""A cross-subject prior: other subjects' labelled windows, re-centred, pooled with the new subject's.
+
+Each source subject's covariances are projected to the tangent space at *their own* Riemannian
+mean (the mean of their labelled left/right windows), the new subject's at theirs, as the live
+path does with the model's reference. Re-centring puts every subject's mean at the origin of
+one tangent space, so the left/right directions that the subjects share line up and their
+windows can be pooled with the new subject's to fit the left/right classifier. The live path is
+unchanged: the model still holds one reference (the new subject's) and one classifier.
+
+How much the prior weighs is chosen by cross-validation inside the training runs
+(:func:`choose_prior`): the new subject's windows get a total mass ``weight`` against the
+prior's 1, and "no prior" is always a candidate. The folds leave one training *run* out: the
+model always runs live on a later run than it was calibrated on, and a prior earns its place by
+helping across runs (sessions), which folds of trials inside a run do not measure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.svm import SVC
+
+from daemon.config.engine import EngineConfig
+from daemon.core.engine import features
+from daemon.core.features import TangentSpace
+from daemon.offline.regions import select
+from daemon.offline.search import all_windows, window_labels
+from daemon.offline.training import training_reference
+
+#: Relative masses of the new subject's windows against the prior's (1) that :func:`choose_prior` tries.
+PRIOR_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
+PRIOR_CS: tuple[float, ...] = (0.1, 1.0, 10.0)
+PRIOR_STRIDE = 32  # every 32nd window of a source run: ~600 left/right windows per subject
+MAX_PRIOR_SUBJECTS = 8  # bounds the training time a large data folder can cost
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Re-centred tangent vectors of source subjects with their left/right labels.
+
+    Parameters
+    ----------
+    x : ndarray, shape (K, d)
+        Tangent vectors, each at its own subject's reference.
+    y : ndarray, shape (K,)
+        0 left, 1 right.
+    source : ndarray, shape (K,)
+        Index into ``subjects`` of each row.
+    subjects : tuple of str
+        Names of the source subjects (provenance).
+    weight : float
+        Total mass of the new subject's windows relative to the prior's (1).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    source: np.ndarray
+    subjects: tuple[str, ...]
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (len(self.x) == len(self.y) == len(self.source)) or self.x.ndim != 2:
+            raise ValueError("a prior needs (K, d) vectors with K labels and K source indices")
+        if not self.weight > 0:
+            raise ValueError(f"the prior's weight must be > 0, got {self.weight}")
+
+    def with_weight(self, weight: float) -> Prior:
+        return Prior(self.x, self.y, self.source, self.subjects, float(weight))
+
+    def pooled(self, x: np.ndarray, y: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The new subject's ``x, y, groups`` with the prior's rows appended, and sample weights.
+
+        The new subject's rows weigh ``weight`` in total, the prior's 1, normalised to a mean
+        weight of 1 (so C keeps its meaning). Each source subject becomes one group after the
+        new subject's (for the SVM's calibration folds).
+        """
+        if x.shape[1] != self.x.shape[1]:
+            raise ValueError(f"the prior has {self.x.shape[1]} features, the new subject's windows {x.shape[1]}")
+        w = np.r_[np.full(len(x), self.weight / len(x)), np.full(len(self.x), 1.0 / len(self.x))]
+        w *= len(w) / w.sum()
+        first = int(groups.max(initial=-1)) + 1
+        return (np.concatenate([x, self.x]), np.concatenate([y, self.y]),
+                np.concatenate([groups, first + self.source]), w)
+
+    def describe(self) -> dict:
+        return {"subjects": list(self.subjects), "weight": self.weight, "n_windows": int(len(self.y))}
+
+
+def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: EngineConfig,
+                  channels: Sequence[str], shift: float = 0.0, stride: int = PRIOR_STRIDE) -> Prior:
+    """The prior of ``sources`` (one sequence of recordings per subject) for one feature setting.
+
+    ``channels`` are the new subject's channels in the model's order (each source must have them);
+    ``engine`` gives band, window and derivative; ``shift`` the label span (as the model's).
+    Only single-branch tangent features are supported.
+    """
+    if len(engine.branches) > 1:
+        raise ValueError("a cross-subject prior needs single-branch features (no filter bank)")
+    xs, ys, src = [], [], []
+    for k, recs in enumerate(sources):
+        missing = sorted(set(channels) - set(recs[0].channels))
+        if missing:
+            raise ValueError(f"prior subject {names[k]} lacks the channels {missing}")
+        recs = [select(r, list(channels)) for r in recs]
+        w = all_windows(recs, engine, stride)
+        y, _ = window_labels(recs, w, -shift, shift)
+        m = y >= 0
+        if not {0, 1} <= set(np.unique(y[m]).tolist()):
+            raise ValueError(f"prior subject {names[k]} has no left and right windows")
+        x, valid = features(w.covs[m], "tangent", TangentSpace(training_reference(w.covs[m])))
+        xs.append(x[valid])
+        ys.append(y[m][valid])
+        src.append(np.full(int(valid.sum()), k))
+    return Prior(np.concatenate(xs), np.concatenate(ys), np.concatenate(src), tuple(names))
+
+
+def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
+                     subjects: Sequence[int] | None = None, limit: int = MAX_PRIOR_SUBJECTS) -> dict[str, list]:
+    """EEGMMIDB prior subjects' ``runs`` under ``data_path``, by name (``"S002"``).
+
+    ``subjects`` None: every subject with all ``runs`` there except ``exclude``, at most
+    ``limit``, lowest numbers first. A listed subject equal to ``exclude`` is refused: the
+    subject being trained is never its own prior.
+    """
+    from daemon.datasets import eegmmidb_subjects, load_eegmmidb
+
+    if subjects is None:
+        subjects = [s for s in eegmmidb_subjects(data_path, runs) if s != exclude][:limit]
+    elif exclude in subjects:
+        raise ValueError(f"the prior subjects must not contain the subject being trained ({exclude})")
+    return {f"S{s:03d}": load_eegmmidb(s, runs, data_path) for s in subjects}
+
+
+@dataclass
+class PriorChoice:
+    """Leave-one-run-out CV of the prior's weight (None: no prior) and C at a fixed gamma."""
+
+    weight: float | None
+    C: float
+    scores: dict[tuple[float | None, float], list[float]] = field(default_factory=dict)
+
+    def table(self) -> list[dict]:
+        return [{"weight": w, "C": c, "cv_accuracy": float(np.mean(s)), "fold_scores": s,
+                 "chosen": (w, c) == (self.weight, self.C)} for (w, c), s in self.scores.items()]
+
+
+def choose_prior(recordings: Sequence, engine: EngineConfig, shift: float, prior: Prior,
+                 weights: Sequence[float] = PRIOR_WEIGHTS, Cs: Sequence[float] = PRIOR_CS,
+                 stride: int = 16) -> PriorChoice:
+    """Leave-one-run-out CV inside the training ``recordings`` (at least two runs).
+
+    Each fold fits on the other runs' windows (labels shifted by ``shift``), re-centred at their
+    Riemannian mean, with and without the prior, and scores the held-out run's cue-span windows
+    projected at that same reference, as live. The RBF gamma is the model's
+    (``engine.classifier.gamma``). The best mean accuracy wins; "no prior" wins ties.
+    """
+    if len(recordings) < 2:
+        raise ValueError("leave-one-run-out CV needs at least two training runs")
+    gamma = engine.classifier.gamma
+    w = all_windows(recordings, engine, stride)
+    yt, _ = window_labels(recordings, w, -shift, shift)
+    ys, _ = window_labels(recordings, w, 0.0, 0.0)
+    points: list[tuple[float | None, float]] = [(None, c) for c in Cs] + [(wt, c) for wt in weights for c in Cs]
+    scores: dict[tuple[float | None, float], list[float]] = {p: [] for p in points}
+    for k in range(len(recordings)):
+        tr = np.flatnonzero((w.recording != k) & (yt >= 0))
+        ev = np.flatnonzero((w.recording == k) & (ys >= 0))
+        if len(ev) == 0 or len(np.unique(yt[tr])) < 2:
+            continue
+        tangent = TangentSpace(training_reference(w.covs[tr]))
+        x, _ = features(w.covs[tr], "tangent", tangent)
+        xe, _ = features(w.covs[ev], "tangent", tangent)
+        for wt, c in points:
+            if wt is None:
+                fit = SVC(kernel="rbf", C=c, gamma=gamma).fit(x, yt[tr])
+            else:
+                xp, yp, _, sw = prior.with_weight(wt).pooled(x, yt[tr], np.zeros(len(tr), np.int64))
+                fit = SVC(kernel="rbf", C=c, gamma=gamma).fit(xp, yp, sample_weight=sw)
+            scores[(wt, c)].append(float(np.mean(fit.predict(xe) == ys[ev])))
+    best = max(points, key=lambda p: (np.mean(scores[p]) if scores[p] else -1.0, p[0] is None))
+    return PriorChoice(best[0], float(best[1]), scores)
