@@ -15,17 +15,20 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
 
 
-# Run 11 of each subject, chance 0.5. Measured 2026-12-15 (this test prints them): sample
-# accuracy 0.701 / 0.702 / 0.481 / 0.684 (15 trials). The floors sit a few points under, so a
-# regression fails; S003 is at chance and its floor says only that it is not worse.
-SAMPLE_FLOOR = {1: 0.65, 2: 0.65, 3: 0.45, 4: 0.63}
+# Run 11 of each subject, chance 0.5. Measured 2026-12-18 (this test prints them), the default
+# training with the cross-subject prior (the other three subjects, chosen by leave-one-run-out CV
+# for S001, S003 and S004): sample accuracy 0.679 / 0.702 / 0.667 / 0.810 (15 trials); without
+# the prior (`--prior-subjects none`) 0.701 / 0.702 / 0.481 / 0.675. The floors sit a few points
+# under, so a regression fails, and S003's and S004's fail without the prior.
+SAMPLE_FLOOR = {1: 0.63, 2: 0.65, 3: 0.60, 4: 0.75}
 # The default model has a rest stage and the evidence policy (issue 12): false directives per
-# minute of clean rest, measured 1.8 / 1.9 / 0.0 / 7.6 (docs/offline.md). Today's binary models
-# (`--no-rest`, study policy) make 21.8 / 15.2 / 7.3 / 24.8: each ceiling sits between the two,
-# so a rest stage that stops working fails. (The per-trial majority `decision_accuracy` of the
-# per-sample labels is printed, not asserted: under the evidence policy the label stays `none`
-# between commits, so it no longer measures the directives; `directive_accuracy` does.)
-FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 12.0}
+# minute of clean rest, measured 1.8 / 1.9 / 0.0 / 1.9 (docs/offline.md); 1.8 / 1.9 / 0.0 / 7.6
+# without the prior, and today's binary models (`--no-rest`, study policy) make 21.8 / 15.2 /
+# 7.3 / 24.8: a rest stage that stops working fails, and so does S004 without the prior. (The
+# per-trial majority `decision_accuracy` of the per-sample labels is printed, not asserted:
+# under the evidence policy the label stays `none` between commits, so it no longer measures
+# the directives; `directive_accuracy` does.)
+FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 5.0}
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
@@ -38,6 +41,9 @@ def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
                 "--data-path", str(DATA), "--out", str(model), *grid)
     assert t.returncode == 0, t.stderr
     assert model.is_file() and Path(str(model) + ".report.json").is_file()
+    # the prior's candidates are the other subjects of the data path, never this one
+    prior = json.loads(Path(str(model) + ".report.json").read_text())["prior_cv"]
+    assert prior["subjects"] == [f"S{s:03d}" for s in (1, 2, 3, 4) if HAVE[s] and s != subject]
     e = intentd("evaluate", "--model", str(model), "--dataset", "eegmmidb", "--subject", str(subject),
                 "--runs", "11", "--data-path", str(DATA), "--json", "--zenoh", "--speed", "40")
     assert e.returncode == 0, e.stderr

@@ -87,7 +87,7 @@ def test_a_model_with_the_prior_runs_live_as_its_estimator(weak_subject):
     m, res = st.result.model, st.result
     cv = m.provenance["prior_cv"]
     assert cv["subjects"] == ["S0", "S1", "S2"] and cv["chosen_weight"] is not None
-    assert m.provenance["prior"]["n_windows"] == cv["n_windows"] and m.engine.classifier.C == cv["C"]
+    assert m.provenance["prior"]["n_windows"] == cv["n_windows"] and cv["C"] == m.engine.classifier.C
     x, valid = features(res.windows.covs, "tangent", make_tangent(m))
     lr = res.windows.y < 2
     p_live = model_evaluator(m).predict_proba(x[valid & lr])[:, :2]

@@ -32,7 +32,7 @@ from daemon.offline.training import training_reference
 #: Relative masses of the new subject's windows against the prior's (1) that :func:`choose_prior` tries.
 PRIOR_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
 PRIOR_CS: tuple[float, ...] = (0.1, 1.0, 10.0)
-PRIOR_STRIDE = 32  # every 32nd window of a source run: ~600 left/right windows per subject
+PRIOR_STRIDE = 64  # every 64th window of a source run: ~300 left/right windows per subject
 MAX_PRIOR_SUBJECTS = 8  # bounds the training time a large data folder can cost
 
 
