@@ -131,6 +131,23 @@ def test_train_cli_auto_prior_is_every_other_subject_of_the_data_path():
                                     "--prior-subjects", "1,2"]))
 
 
+def test_train_cli_prior_options_fail_clearly(tmp_path):
+    from daemon.apps.train_app import add_arguments, prior_sources
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    common = ["--subject", "2", "--data-path", str(tmp_path), "--out", "m.npz"]
+    with pytest.raises(SystemExit, match="auto, none or subject numbers"):
+        prior_sources(p.parse_args([*common, "--prior-subjects", "one,two"]))
+    with pytest.raises(SystemExit, match="prior: .*S003R03"):  # a listed subject whose files are missing
+        prior_sources(p.parse_args([*common, "--prior-subjects", "3"]))
+    with pytest.raises(SystemExit, match="--select grid"):
+        prior_sources(p.parse_args([*common, "--prior-subjects", "3", "--select", "pipelines"]))
+    with pytest.raises(SystemExit, match="--prior-data-path"):
+        prior_sources(p.parse_args(["--dataset", "file", "--file", "x.edf", "--out", "m.npz", "--prior-subjects", "3"]))
+    assert prior_sources(p.parse_args(common)) is None  # auto on a folder without other subjects: no prior
+
+
 def _tiny_space():
     from daemon.offline.search import SearchSpace
 
