@@ -10,7 +10,7 @@ import pytest
 
 from daemon.config import parse_config
 from daemon.datasets import Event, Recording
-from daemon.offline.prior import Prior, choose_prior, eegmmidb_sources, prior_vectors
+from daemon.offline.prior import Prior, PriorError, choose_prior, eegmmidb_sources, prior_vectors
 
 CHANNELS = ["FC3", "FC4", "C3", "CZ", "C4", "CP3", "CP4"]
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -70,6 +70,8 @@ def test_cv_takes_a_prior_that_shares_the_pattern_and_refuses_one_that_inverts_i
     own = max(np.mean(s) for (w, _), s in good.scores.items() if w is None)
     assert good.weight is not None and np.mean(good.scores[(good.weight, good.C)]) > own + 0.03, good.table()  # +0.046
     assert bad.weight is None, bad.table()
+    with pytest.raises(PriorError, match="lacks the channels"):  # a source without the model's channels
+        prior_vectors([[run(3, 15.0)]], ["A"], eng, [*CHANNELS, "O1"])
     # every candidate was scored on both held-out runs (leave one run out)
     assert all(len(s) == 2 for s in good.scores.values())
 
@@ -106,10 +108,10 @@ def test_a_subject_is_never_its_own_prior(weak_subject, tmp_path):
     from daemon.offline.training import train_subject
 
     # the training recordings themselves among the sources: refused, whatever their name
-    with pytest.raises(ValueError, match="holds training recordings"):
+    with pytest.raises(PriorError, match="holds training recordings"):
         train_subject(weak_subject, parse_config({}, {}).engine, prior_sources={"S9": [weak_subject[0]]},
                       space=_tiny_space())
-    with pytest.raises(ValueError, match="must not contain"):
+    with pytest.raises(PriorError, match="must not contain"):
         eegmmidb_sources(tmp_path, [3, 7], exclude=4, subjects=[2, 4])
     assert eegmmidb_sources(tmp_path, [3, 7], exclude=4) == {}  # an empty folder: no prior
 

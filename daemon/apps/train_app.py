@@ -27,7 +27,7 @@ from daemon.offline.inputs import (
     parse_runs,
     progress_bar,
 )
-from daemon.offline.prior import MAX_PRIOR_SUBJECTS, eegmmidb_sources
+from daemon.offline.prior import MAX_PRIOR_SUBJECTS, PriorError, eegmmidb_sources
 from daemon.offline.search import SearchSpace
 from daemon.offline.training import train_selected, train_subject
 
@@ -104,7 +104,7 @@ def prior_sources(args: argparse.Namespace) -> dict[str, list] | None:
         raise SystemExit(f"--prior-subjects must be auto, none or subject numbers, got {args.prior_subjects!r}") from None
     try:
         sources = eegmmidb_sources(path, runs, int(args.subject) if eegmmidb else None, listed)
-    except (DatasetError, ValueError) as exc:
+    except (DatasetError, PriorError) as exc:
         raise SystemExit(f"intentd: error: prior: {exc}") from None
     if sources:
         eprint(f"prior candidates: {', '.join(sources)}, runs {','.join(map(str, runs))}")
@@ -138,9 +138,12 @@ def run(args: argparse.Namespace) -> int:
             st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
             sources = prior_sources(args)
-            st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"), rest=not args.no_rest,
-                               cue_offset_s=args.cue_offset, rest_bands=_bands(args.rest_bands) if args.rest_bands else (),
-                               prior_sources=sources)
+            try:
+                st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"),
+                                   rest=not args.no_rest, cue_offset_s=args.cue_offset,
+                                   rest_bands=_bands(args.rest_bands) if args.rest_bands else (), prior_sources=sources)
+            except PriorError as exc:
+                raise SystemExit(f"intentd: error: prior: {exc}") from None
     model_id = save_model(st.result.model, args.out)
     best = st.search.table()[0] if args.select == "grid" else st.result.model.provenance["selection"]["chosen"]
     report = {

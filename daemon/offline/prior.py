@@ -36,6 +36,10 @@ PRIOR_STRIDE = 64  # every 64th window of a source run: ~300 left/right windows 
 MAX_PRIOR_SUBJECTS = 8  # bounds the training time a large data folder can cost
 
 
+class PriorError(ValueError):
+    """A prior that cannot serve this training (missing channels or classes, or the subject itself)."""
+
+
 @dataclass(frozen=True)
 class Prior:
     """Re-centred tangent vectors of source subjects with their left/right labels.
@@ -102,13 +106,13 @@ def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: Eng
     for k, recs in enumerate(sources):
         missing = sorted(set(channels) - set(recs[0].channels))
         if missing:
-            raise ValueError(f"prior subject {names[k]} lacks the channels {missing}")
+            raise PriorError(f"prior subject {names[k]} lacks the channels {missing}")
         recs = [select(r, list(channels)) for r in recs]
         w = all_windows(recs, engine, stride)
         y, _ = window_labels(recs, w, -shift, shift)
         m = y >= 0
         if not {0, 1} <= set(np.unique(y[m]).tolist()):
-            raise ValueError(f"prior subject {names[k]} has no left and right windows")
+            raise PriorError(f"prior subject {names[k]} has no left and right windows")
         x, valid = features(w.covs[m], "tangent", TangentSpace(training_reference(w.covs[m])))
         xs.append(x[valid])
         ys.append(y[m][valid])
@@ -129,7 +133,7 @@ def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
     if subjects is None:
         subjects = [s for s in eegmmidb_subjects(data_path, runs) if s != exclude][:limit]
     elif exclude in subjects:
-        raise ValueError(f"the prior subjects must not contain the subject being trained ({exclude})")
+        raise PriorError(f"the prior subjects must not contain the subject being trained ({exclude})")
     return {f"S{s:03d}": load_eegmmidb(s, runs, data_path) for s in subjects}
 
 

@@ -301,12 +301,12 @@ def train_subject(
 def _choose_prior(recs: Sequence, engine: EngineConfig, shift: float, sources: dict[str, Sequence],
                   progress=None) -> tuple[object, EngineConfig, dict]:
     """(prior or None, engine with the chosen C, provenance) by leave-one-run-out CV."""
-    from daemon.offline.prior import choose_prior, prior_vectors
+    from daemon.offline.prior import PriorError, choose_prior, prior_vectors
 
     own = {r.source for r in recs if r.source}
     for name, rs in sources.items():
         if own & {r.source for r in rs}:
-            raise ValueError(f"prior subject {name} holds training recordings of this subject")
+            raise PriorError(f"prior subject {name} holds training recordings of this subject")
     if len(recs) < 2:
         return None, engine, {"skipped": "leave-one-run-out CV needs at least two training runs"}
     if progress:
