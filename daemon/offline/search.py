@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pyriemann.geometry.mean import mean_riemann
@@ -27,6 +28,9 @@ from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
 from daemon.offline.labelling import cue_labels
 from daemon.offline.regions import CHANNEL_SETS, select
+
+if TYPE_CHECKING:  # a type only: prior.py imports this module
+    from daemon.offline.prior import Prior
 
 Progress = Callable[[str, int, int], None]
 
@@ -358,7 +362,7 @@ class OutOfFold:
 
 
 def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
-                settle_s: float = 2.0, train_stride: int = 8, prior=None) -> OutOfFold:
+                settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None) -> OutOfFold:
     """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
 
     Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages, with the
@@ -399,7 +403,8 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
-                    oof: OutOfFold | None = None, cue_offset_s: float = 0.0, prior=None) -> DecisionSearch:
+                    oof: OutOfFold | None = None, cue_offset_s: float = 0.0,
+                    prior: Prior | None = None) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the

@@ -17,6 +17,7 @@ import datetime as dt
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pyriemann.geometry.mean import mean_riemann
@@ -28,6 +29,9 @@ from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
 from daemon.core.features.filterbank import TangentBank, branch_columns
 from daemon.core.model import Model, RestStage, with_id
+
+if TYPE_CHECKING:  # a type only: prior.py imports this module
+    from daemon.offline.prior import Prior
 
 
 @dataclass(frozen=True)
@@ -99,7 +103,7 @@ def training_reference(covs: np.ndarray) -> np.ndarray:
 
 def fit_windows(
     ws: WindowSet, channels: Sequence[str], engine: EngineConfig, provenance: dict | None = None,
-    prior=None,
+    prior: Prior | None = None,
 ) -> TrainResult:
     """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
 
@@ -151,7 +155,7 @@ def fit_windows(
 
 
 def fit_model(
-    items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None, prior=None
+    items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None, prior: Prior | None = None
 ) -> TrainResult:
     chans = list(items[0].channels)
     for it in items[1:]:
@@ -299,7 +303,7 @@ def train_subject(
 
 
 def _choose_prior(recs: Sequence, engine: EngineConfig, shift: float, sources: dict[str, Sequence],
-                  progress=None) -> tuple[object, EngineConfig, dict]:
+                  progress=None) -> tuple[Prior | None, EngineConfig, dict]:
     """(prior or None, engine with the chosen C, provenance) by leave-one-run-out CV."""
     from daemon.offline.prior import PriorError, choose_prior, prior_vectors
 
