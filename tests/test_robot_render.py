@@ -84,6 +84,9 @@ def test_renders_frames_offscreen(tmp_path):
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the arm moved
     gif = iio.imread(tmp_path / "run.gif", index=None)
     assert gif.shape[0] == n
+    # one palette for every frame (render.write_gif): the GIF shows what was rendered
+    err = np.abs(gif[..., :3].astype(int) - np.stack(frames).astype(int)).mean()
+    assert err < 2, err
 
 
 def test_demo_cli_without_recording(tmp_path):

@@ -86,8 +86,7 @@ class FrameRecorder:
             raise ValueError("no frames were captured")
         suffix = p.suffix.lower()
         if suffix == ".gif":
-            # GIF frame durations are in milliseconds; loop=0 repeats forever.
-            iio.imwrite(p, np.stack(frames), extension=".gif", duration=1000.0 / self.fps, loop=0)
+            write_gif(p, frames, self.fps)
         elif suffix in (".mp4", ".mkv", ".webm"):
             iio.imwrite(p, np.stack(frames), fps=self.fps, codec="libx264" if suffix == ".mp4" else None)
         else:
@@ -95,3 +94,20 @@ class FrameRecorder:
             for k, frame in enumerate(frames):
                 iio.imwrite(p / f"frame_{k:05d}.png", frame)
         return p
+
+
+def write_gif(path: Path, frames: list[np.ndarray], fps: float, palette_frames: int = 8) -> None:
+    """An endless GIF with one 256-colour palette for all frames.
+
+    The palette is a median cut of ``palette_frames`` evenly spaced frames, and every frame is
+    mapped to it without dithering: a fixed camera over a scene whose colours do not change
+    needs no palette per frame, and this writes about 10x faster than quantizing each frame.
+    """
+    from PIL import Image
+
+    step = max(1, len(frames) // palette_frames)
+    sample = Image.fromarray(np.concatenate(frames[::step][:palette_frames], axis=0))
+    palette = sample.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    # GIF frame durations are in milliseconds; loop=0 repeats forever.
+    images[0].save(path, save_all=True, append_images=images[1:], duration=1000.0 / fps, loop=0)
