@@ -17,20 +17,24 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HAVE_DATA = all((DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R07.edf").is_file() for s in (1, 2))
 
 
-def run(seed: int, amplitude: float, n_trials: int = 12, swap: bool = False, subject: str = "S000") -> Recording:
+def run(seed: int, amplitude: float, n_trials: int = 12, swap: bool = False, subject: str = "S000",
+        rest: bool = False) -> Recording:
     """Cued 4 s trials after 4 s rest: a 10 Hz rhythm of ``amplitude`` on C4 (left) or C3 (right)
-    over white noise of SD 5 (``swap``: the other way round, a subject the prior would mislead)."""
+    over white noise of SD 5 (``swap``: the other way round, a subject the prior would mislead;
+    ``rest``: the rest periods marked as rest events too)."""
     fs = 160.0
     rng = np.random.default_rng(seed)
-    trial = rest = int(4 * fs)
-    x = rng.standard_normal((n_trials * (trial + rest) + rest, len(CHANNELS))) * 5.0
+    trial = rest_len = int(4 * fs)
+    x = rng.standard_normal((n_trials * (trial + rest_len) + rest_len, len(CHANNELS))) * 5.0
     t = np.arange(len(x)) / fs
     events = []
     for k, side in enumerate(rng.permutation([0, 1] * (n_trials // 2))):
-        a = rest + k * (trial + rest)
+        a = rest_len + k * (trial + rest_len)
         col = CHANNELS.index("C4" if side != swap else "C3")
         x[a:a + trial, col] += amplitude * np.sin(2 * np.pi * 10 * t[a:a + trial])
         events.append(Event(a, trial, "left" if side == 0 else "right"))
+        if rest:
+            events.append(Event(a - rest_len, rest_len, "rest"))
     return Recording(x, fs, list(CHANNELS), events, subject, f"synthetic:{subject}:{seed}")
 
 
@@ -102,6 +106,21 @@ def test_a_model_with_the_prior_runs_live_as_its_estimator(weak_subject):
     assert 0 < from_prior.sum() < len(sv)
     plain = train_subject(weak_subject, parse_config({}, {}).engine, space, policy_grid=grid).result.model
     assert "prior_cv" not in plain.provenance and "prior" not in plain.provenance
+
+
+def test_the_prior_serves_the_left_right_branch_of_a_model_whose_rest_stage_has_its_own_band():
+    from daemon.offline.training import fit_windows, labelled_from_cues, windows_of
+
+    eng = engine()
+    two = eng.model_copy(update={"dsp": eng.dsp.model_copy(update={"rest_band": (20.0, 32.0)})})
+    assert len(two.branches) == 2 and two.stage_branches == ((0,), (1,))
+    ws = windows_of([labelled_from_cues(r, 0.0, 0.0, 2.0) for r in (run(1, 2.5, rest=True), run(2, 2.5, rest=True))],
+                    two)
+    prior = prior_vectors([[run(10 + s, 15.0, subject=f"S{s}")] for s in range(3)], ["A", "B", "C"], eng, CHANNELS)
+    m = fit_windows(ws, CHANNELS, two, prior=prior).model
+    assert m.rest is not None and m.provenance["prior"]["n_windows"] == len(prior.y)
+    sv = m.params["support_vectors"]
+    assert (np.abs(sv[:, None, :] - prior.x[None]).max(-1) < 1e-12).any(1).sum() > 0
 
 
 def test_a_subject_is_never_its_own_prior(weak_subject, tmp_path):

@@ -133,8 +133,10 @@ def fit_windows(
     if prior is None:
         trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
     else:
-        if nb > 1:
-            raise ValueError("a cross-subject prior needs single-branch features (no filter bank)")
+        # The prior holds one branch of features: the left/right stage's own (a rest stage may
+        # read a band of its own beside it).
+        if len(engine.stage_branches[0]) > 1:
+            raise ValueError("a cross-subject prior needs single-branch left/right features (no filter bank)")
         xp, yp, gp, sw = prior.pooled(x_lr[lr], ws.y[lr], ws.groups[lr])
         trained = fit_classifier(engine.classifier, xp, yp, gp, sample_weight=sw)
     rest = None
