@@ -22,7 +22,7 @@ from daemon.datasets import load_eegmmidb
 from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.evaluation import stream_full_speed
-from daemon.offline.inputs import DEFAULT_DATA_PATH, eprint, parse_runs, progress_bar
+from daemon.offline.inputs import data_path_of, eprint, parse_runs, progress_bar
 from daemon.offline.labelling import REST_SETTLE_S
 from daemon.offline.regions import CHANNEL_SETS, REGIONS
 from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues
@@ -174,7 +174,7 @@ def candidate_markdown(results: list[dict]) -> str:
 
 
 def subject_analyses(subject: int, args, base, windows, bands) -> dict:
-    data = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
+    data = data_path_of(args)
     train = load_eegmmidb(subject, parse_runs(args.train_runs), data)
     test = load_eegmmidb(subject, parse_runs(args.test_runs), data)
     chans = CHANNEL_SETS[args.channels]

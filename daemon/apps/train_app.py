@@ -19,8 +19,8 @@ from daemon.core.model import save_model
 from daemon.datasets import DatasetError
 from daemon.offline.candidates import DEFAULT_PIPELINES
 from daemon.offline.inputs import (
-    DEFAULT_DATA_PATH,
     add_data_arguments,
+    data_path_of,
     describe,
     eprint,
     load_inputs,
@@ -90,7 +90,7 @@ def prior_sources(args: argparse.Namespace) -> dict[str, list] | None:
     """The prior subjects' recordings named by ``--prior-*`` (None: no prior)."""
     choice = args.prior_subjects.strip().lower()
     eegmmidb = args.dataset == "eegmmidb"
-    path = args.prior_data_path or ((args.data_path or str(DEFAULT_DATA_PATH)) if eegmmidb else None)
+    path = args.prior_data_path or (data_path_of(args) if eegmmidb else None)
     if choice == "none" or (choice == "auto" and (path is None or args.select != "grid")):
         return None
     if args.select != "grid":

@@ -65,10 +65,15 @@ def parse_runs(text: str) -> list[int]:
     return runs
 
 
+def data_path_of(args: argparse.Namespace) -> Path:
+    """The EEGMMIDB root of ``--data-path`` (default :data:`DEFAULT_DATA_PATH`)."""
+    return Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
+
+
 def load_inputs(args: argparse.Namespace) -> list[Recording]:
     """The recordings named on the command line."""
     if args.dataset == "eegmmidb":
-        path = Path(args.data_path) if args.data_path else DEFAULT_DATA_PATH
+        path = data_path_of(args)
         try:
             subject = int(args.subject)
         except ValueError:
