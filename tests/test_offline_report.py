@@ -99,6 +99,15 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
     md = (out / "report.md").read_text()
     assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
+    # what the default `intentd train` chose: the prior's candidates, never the subject itself
+    training = json.loads((out / "report.json").read_text())["training"]["S001"]
+    assert training["search"]["channels"] == "sensorimotor" and training["search"]["window"] == 320
+    assert "S001" not in training["prior_subjects"] and len(training["prior_subjects"]) >= 1
+    prior = training["prior"]
+    assert [(q["weight"], q["C"]) for q in prior] == [(w, c) for w in (None, 1.0, 3.0) for c in (0.1, 1.0, 10.0)]
+    assert sum(q["chosen"] for q in prior) == 1
+    assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
+    assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
 
 
 def test_baselines_learn_the_rhythm(split) -> None:

@@ -2,9 +2,11 @@
 
 Per subject: train runs (default 3, 7) vs test runs (default 11). Table I (window x band),
 Table II (features x derivative), Table III (classifiers), per-region subsets, baselines
-(TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of the training's pipeline selection (nested
-block CV inside the training runs, with each one's test accuracy) and the probability of the true class around the cue (Fig. 4)
-from a model streamed through the daemon's per-stream code. Progress on stderr.
+(TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of ``--select pipelines`` (nested block CV
+inside the training runs), what the default ``intentd train`` chooses (grid search, then the
+cross-subject prior by leave-one-run-out CV), each with its test accuracy for comparison only,
+and the probability of the true class around the cue (Fig. 4) from a model streamed through
+the daemon's per-stream code. Progress on stderr.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import html
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +27,15 @@ from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.evaluation import stream_full_speed
 from daemon.offline.inputs import data_path_of, eprint, parse_runs, progress_bar
 from daemon.offline.labelling import REST_SETTLE_S
-from daemon.offline.regions import CHANNEL_SETS, REGIONS
+from daemon.offline.prior import (
+    PRIOR_STRIDE,
+    choose_prior,
+    eegmmidb_sources,
+    prior_scores,
+    prior_vectors,
+)
+from daemon.offline.regions import CHANNEL_SETS, REGIONS, select
+from daemon.offline.search import SearchSpace, search
 from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues
 
 
@@ -173,6 +184,52 @@ def candidate_markdown(results: list[dict]) -> str:
     return md_table(["subject", "candidate", "pipeline", "CV accuracy", "CV s.e.", "test accuracy", "chosen"], rows)
 
 
+# ``--quick``: the default training's grid on one channel set, window and band (both shifts).
+QUICK_SPACE = SearchSpace(channel_sets=("sensorimotor",), windows=(320,), bands=((8.0, 30.0),),
+                          shifts=(0.0, 0.5), gammas=(0.3, 1.0), study_point=False)
+
+
+def training_table(subject: int, train, test, base, args, bar) -> dict:
+    """What ``intentd train`` chooses by default: the grid search (grouped CV), then the
+    cross-subject prior by leave-one-run-out CV on ``train`` only, at ``intentd train``'s
+    strides (or ``--stride`` when larger). Each prior candidate is also fitted on all of
+    ``train`` and scored on each test run's cue-span windows (reported, never used to choose)."""
+    space = QUICK_SPACE if args.quick else SearchSpace()
+    stride = max(args.stride, space.stride)
+    found = search(train, base, replace(space, stride=stride), progress=lambda w, d, t: bar(f"train grid {w}", d, t))
+    engine, shift = found.engine(base), found.best.shift
+    chans = CHANNEL_SETS[found.best.channels]
+    tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
+    out: dict = {"search": found.table()[0], "prior": []}
+    sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject)
+    if not sources or len(tr) < 2:
+        return out
+    bar("train prior", 0, 1)
+    pv = prior_vectors(list(sources.values()), list(sources), engine, tr[0].channels, shift, max(args.stride, PRIOR_STRIDE))
+    choice = choose_prior(tr, engine, shift, pv, stride=stride)
+    held_out = prior_scores([*tr, *te], engine, shift, pv, [(range(len(tr)), len(tr) + j) for j in range(len(te))],
+                            stride=stride)
+    out["prior_subjects"] = list(sources)
+    out["prior"] = [{**row, "test_accuracy": float(np.mean(held_out[(row["weight"], row["C"])]))}
+                    for row in choice.table()]
+    bar("train prior", 1, 1)
+    return out
+
+
+def training_markdown(results: list[dict]) -> str:
+    search_rows = [[f"S{r['subject']:03d}", b["channels"], f"{b['window'] / 160:g} s",
+                    f"{b['band'][0]:g}-{b['band'][1]:g} Hz", f"{b['shift_s']:g} s", b["C"], b["gamma_label"],
+                    b["cv_accuracy"]] for r in results for b in [r["training"]["search"]]]
+    prior_rows = [[f"S{r['subject']:03d}", "none" if q["weight"] is None else f"{q['weight']:g}", q["C"],
+                   q["cv_accuracy"], q["test_accuracy"], "yes" if q["chosen"] else ""]
+                  for r in results for q in r["training"]["prior"]]
+    text = md_table(["subject", "channels", "window", "band", "label shift", "C", "gamma", "CV accuracy"], search_rows)
+    if prior_rows:
+        text += "\n\n" + md_table(["subject", "prior weight", "C", "leave-one-run-out CV accuracy",
+                                     "test accuracy", "chosen"], prior_rows)
+    return text
+
+
 def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     data = data_path_of(args)
     train = load_eegmmidb(subject, parse_runs(args.train_runs), data)
@@ -189,9 +246,8 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     res["baselines"] = evaluate_baselines(train, test, stride=k)
     bar("baselines", 1, 1)
     res["candidates"] = candidate_table(train, test, base, k, bar)
+    res["training"] = training_table(subject, train, test, base, args, bar)
     # Fig. 4: a model at the report's default setting, streamed like the daemon would.
-    from daemon.offline.regions import select
-
     engine = analyses.engine_of(base, analyses.Setting())
     items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5)) for r in train]
     model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
@@ -268,6 +324,13 @@ def run(args: argparse.Namespace) -> int:
         "from the simplest, a richer candidate is chosen only if its fold-wise gain exceeds one standard error. "
         "The test-run accuracy is shown for comparison only: it takes no part in the choice.",
         candidate_markdown(results),
+        "## What `intentd train` chooses (the default)",
+        "The grid search's best setting (grouped CV inside the training runs), then the cross-subject "
+        "prior: the other EEGMMIDB subjects under `--data-path` (at most 8), re-centred, pooled with this "
+        "subject's windows at the weight, or none, that leave-one-run-out CV inside the training runs "
+        "chooses. The test accuracy (cue-span windows of the test runs, each candidate fitted on all "
+        "training runs) is shown for comparison only: it takes no part in the choice.",
+        training_markdown(results),
         "## Fig. 4: probability of the true class around the cue",
         "Streamed through the daemon's per-stream code (StreamSession) at full speed.",
         "![Fig. 4](fig4_probability.png)",
@@ -288,7 +351,8 @@ def run(args: argparse.Namespace) -> int:
     summary = {"subjects": subjects, "grid": {f"{w}x{b[0]:g}-{b[1]:g}": v for (w, b), v in grid.items()},
                "features": feats, "classifiers": clfs, "regions": regions, "baselines": base_acc,
                "operating_curve": operating,
-               "candidates": {f"S{r['subject']:03d}": r["candidates"] for r in results}}
+               "candidates": {f"S{r['subject']:03d}": r["candidates"] for r in results},
+               "training": {f"S{r['subject']:03d}": r["training"] for r in results}}
     (out / "report.json").write_text(json.dumps(summary, indent=2))
     eprint(f"wrote {out / 'report.md'} and {out / 'report.html'}")
     return 0

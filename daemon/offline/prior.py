@@ -162,14 +162,30 @@ def choose_prior(recordings: Sequence, engine: EngineConfig, shift: float, prior
     """
     if len(recordings) < 2:
         raise ValueError("leave-one-run-out CV needs at least two training runs")
+    runs = range(len(recordings))
+    folds = [([j for j in runs if j != k], k) for k in runs]
+    scores = prior_scores(recordings, engine, shift, prior, folds, weights, Cs, stride)
+    best = max(scores, key=lambda p: (np.mean(scores[p]) if scores[p] else -1.0, p[0] is None))
+    return PriorChoice(best[0], float(best[1]), scores)
+
+
+def prior_scores(recordings: Sequence, engine: EngineConfig, shift: float, prior: Prior,
+                 folds: Sequence[tuple[Sequence[int], int]], weights: Sequence[float] = PRIOR_WEIGHTS,
+                 Cs: Sequence[float] = PRIOR_CS, stride: int = 16) -> dict[tuple[float | None, float], list[float]]:
+    """Window accuracy of each (prior weight or None, C) on each fold.
+
+    A fold ``(fit, held_out)`` fits on the recordings indexed by ``fit`` and scores the cue-span
+    windows of recording ``held_out`` (see :func:`choose_prior`). A fold without windows of
+    both classes to fit, or none to score, adds no score.
+    """
     gamma = engine.classifier.gamma
     w = all_windows(recordings, engine, stride)
     yt, _ = window_labels(recordings, w, -shift, shift)
     ys, _ = window_labels(recordings, w, 0.0, 0.0)
     points: list[tuple[float | None, float]] = [(None, c) for c in Cs] + [(wt, c) for wt in weights for c in Cs]
     scores: dict[tuple[float | None, float], list[float]] = {p: [] for p in points}
-    for k in range(len(recordings)):
-        tr = np.flatnonzero((w.recording != k) & (yt >= 0))
+    for fit_runs, k in folds:
+        tr = np.flatnonzero(np.isin(w.recording, list(fit_runs)) & (yt >= 0))
         ev = np.flatnonzero((w.recording == k) & (ys >= 0))
         if len(ev) == 0 or len(np.unique(yt[tr])) < 2:
             continue
@@ -183,5 +199,4 @@ def choose_prior(recordings: Sequence, engine: EngineConfig, shift: float, prior
                 xp, yp, _, sw = prior.with_weight(wt).pooled(x, yt[tr], np.zeros(len(tr), np.int64))
                 fit = SVC(kernel="rbf", C=c, gamma=gamma).fit(xp, yp, sample_weight=sw)
             scores[(wt, c)].append(float(np.mean(fit.predict(xe) == ys[ev])))
-    best = max(points, key=lambda p: (np.mean(scores[p]) if scores[p] else -1.0, p[0] is None))
-    return PriorChoice(best[0], float(best[1]), scores)
+    return scores
