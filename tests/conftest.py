@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -70,3 +71,20 @@ def query_replies(session, key: str, timeout: float = 10.0) -> list[bytes]:
         if time.monotonic() > deadline:
             raise AssertionError(f"no reply to a query on {key!r} within {timeout} s")
         time.sleep(0.05)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``background`` go last: they check commands that run in the background
+    while the others run (see :func:`pytest_collection_finish`)."""
+    items.sort(key=lambda item: item.get_closest_marker("background") is not None)
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the background commands of the selected ``background`` tests now, so that they
+    use the CPU the tests before them leave idle. Not on an xdist worker: each worker collects
+    every test, and the test's own fixture starts them there."""
+    if session.config.option.collectonly or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    modules = {item.module for item in session.items if item.get_closest_marker("background")}
+    for module in modules:
+        module.start_in_background()

@@ -1,12 +1,22 @@
 """Real EEGMMIDB (subjects 1-4): `intentd train` on runs 3+7, `intentd evaluate` on run 11
-through the daemon's per-stream code at full speed and through Zenoh to an in-process daemon."""
+through the daemon's per-stream code at full speed (and, for S001, through Zenoh to an
+in-process daemon).
+
+The eight commands are CPU-bound and not timing-bound, and the serial phase's other tests (the
+demo, the soak, failover) leave most of a core idle. So they run in the background at the
+lowest CPU priority (nice 19), started as soon as the session's tests are collected
+(``start_in_background``, called by tests/conftest.py), and the checks below run last and wait
+for them: the timing-bound tests keep the CPU whenever they want it."""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+import tempfile
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -32,7 +42,16 @@ FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 5.0}
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "daemon", *args], capture_output=True, text=True, timeout=900)
+    """An intentd command at nice 19 (set as it starts: it forks no workers of its own)."""
+    with subprocess.Popen([sys.executable, "-m", "daemon", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:
+        os.setpriority(os.PRIO_PROCESS, proc.pid, 19)
+        try:
+            out, err = proc.communicate(timeout=1800)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
@@ -44,11 +63,35 @@ def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
     # the prior's candidates are the other subjects of the data path, never this one
     prior = json.loads(Path(str(model) + ".report.json").read_text())["prior_cv"]
     assert prior["subjects"] == [f"S{s:03d}" for s in (1, 2, 3, 4) if HAVE[s] and s != subject]
+    zenoh = ["--zenoh", "--speed", "40"] if subject == ZENOH_SUBJECT else []
     e = intentd("evaluate", "--model", str(model), "--dataset", "eegmmidb", "--subject", str(subject),
-                "--runs", "11", "--data-path", str(DATA), "--json", "--zenoh", "--speed", "40")
+                "--runs", "11", "--data-path", str(DATA), "--json", *zenoh)
     assert e.returncode == 0, e.stderr
     assert "\r" not in e.stderr  # no progress bar in a pipe; JSON alone on stdout
     return json.loads(e.stdout)
+
+
+# Through Zenoh once: the CLI's --zenoh path on real data (tests/test_service_realdata.py checks
+# the daemon's decisions over Zenoh against the batch path for another model).
+ZENOH_SUBJECT = 1
+_RUNS: dict[int, Future] = {}
+_POOL: list[ThreadPoolExecutor] = []
+_ROOT: list[Path] = []
+
+
+def start_in_background() -> dict[int, Future]:
+    """Start every present subject's commands, two at a time (each is one single-threaded
+    process; the machine has two cores), at nice 19; idempotent."""
+    if not _POOL:
+        pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="acceptance")
+        _POOL.append(pool)
+        root = Path(tempfile.mkdtemp(prefix="intentd-acceptance-"))
+        _ROOT.append(root)
+        for s in (1, 2, 3, 4):
+            if HAVE[s]:
+                (root / f"s{s}").mkdir()
+                _RUNS[s] = pool.submit(train_and_evaluate, s, root / f"s{s}", [])
+    return _RUNS
 
 
 def check(summary: dict) -> None:
@@ -57,6 +100,8 @@ def check(summary: dict) -> None:
     assert summary["n_trials"] == 15
     assert summary["n_predictions"] > 19000  # every sample after the first window
     assert sum(map(sum, summary["confusion"]["matrix"])) == summary["n_scored_samples"]
+    if "zenoh" not in summary:
+        return
     # The same chunks through Zenoh and a real daemon give exactly the full-speed decisions.
     z, p = summary["zenoh"], summary["published"]
     assert z["n_outputs"] == p["n_outputs"]
@@ -66,26 +111,28 @@ def check(summary: dict) -> None:
     assert z["confusion"] == p["confusion"]
 
 
-@pytest.fixture(scope="module")
-def full_grid_runs(tmp_path_factory):
-    """The exact acceptance commands for every subject present, two subjects at a time: each
-    is one single-threaded process, and the machine has two cores."""
-    pool = ThreadPoolExecutor(max_workers=2)
-    runs = {s: pool.submit(train_and_evaluate, s, tmp_path_factory.mktemp(f"s{s}"), [])
-            for s in (1, 2, 3, 4) if HAVE[s]}
-    yield runs
-    pool.shutdown(wait=True, cancel_futures=True)
+@pytest.fixture(scope="session")
+def full_grid_runs():
+    """The exact acceptance commands for every subject present (started by the session's
+    collection, or here when this module runs on an xdist worker)."""
+    yield start_in_background()
+    for pool in _POOL:
+        pool.shutdown(wait=True, cancel_futures=True)
+    for root in _ROOT:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 @pytest.mark.slow
 @pytest.mark.realdata
 @pytest.mark.serial  # two training processes of its own, one per core
+@pytest.mark.background  # started at collection, at nice 19; checked last (tests/conftest.py)
 @pytest.mark.parametrize("subject", [1, 2, 3, 4])
 def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     if not HAVE[subject]:
         pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
     summary = full_grid_runs[subject].result()
     check(summary)
+    assert ("zenoh" in summary) == (subject == ZENOH_SUBJECT)
     print(f"S{subject:03d}", json.dumps({k: summary[k] for k in (
         "sample_accuracy", "decision_accuracy", "directive_accuracy", "false_directives_per_min")}))
     assert summary["mode"] == "self-paced" and summary["policy"] == "evidence"
