@@ -12,6 +12,10 @@ samples:
   (``live_sample_us_*``, the honest per-sample tail);
 - ``fast``: ``service.fast_mode`` (float32 kernel; with ``--eig-refresh-every N`` > 1 also the
   incremental tangent projection) on the chunk;
+- ``floor``: only the two steps exact mode cannot skip, bare, on the chunk's windows: one
+  ``eigh`` per whitened covariance and the float64 product of the tangent vectors with the
+  support vectors (``floor_us_*`` per sample). No exact implementation on this machine and
+  thread count can be cheaper than it;
 - ``baseline``: for every sample, the covariance of the whole window from scratch, pyriemann's
   ``TangentSpace.transform`` and ``predict_proba`` on a batch of one (scikit-learn's estimator, or
   the artifact's evaluator with ``--model``): each sample's own time (``baseline_us_*``) and, on
@@ -35,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from pyriemann.estimation import Covariances
 from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
+from pyriemann.utils.base import invsqrtm
 from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's daemon package
@@ -75,8 +80,9 @@ def stats(prefix: str, values: list[float]) -> dict[str, float]:
     return {f"{prefix}_p50": pct(values, 50), f"{prefix}_p99": pct(values, 99)}
 
 
-def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[float]]) -> None:
-    """The work of ``eng.process(x)`` (no abstentions) stage by stage, per sample of the chunk."""
+def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """The work of ``eng.process(x)`` (no abstentions) stage by stage, per sample of the chunk;
+    returns the chunk's regularised covariances and tangent vectors."""
     s = time.perf_counter()
     yy = eng.chain.process(x)
     a = time.perf_counter()
@@ -95,6 +101,19 @@ def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[floa
     e = time.perf_counter()
     for k, v in zip(stages, (a - s, b - a, c - b, d - c, e - d), strict=True):
         stages[k].append(v / len(x))
+    return covs, tv
+
+
+def floor_of(covs: np.ndarray, tv: np.ndarray, whiten: np.ndarray, sv_t: np.ndarray) -> tuple[float, float]:
+    """The two steps exact mode cannot skip, bare, for one chunk (s each): one ``eigh`` of each
+    whitened window covariance (the matrix log needs it) and the float64 product of the
+    tangent vectors with every support vector (the RBF kernel needs it). No other work."""
+    m = whiten @ covs @ whiten
+    t0 = time.perf_counter()
+    np.linalg.eigh(m)
+    t1 = time.perf_counter()
+    tv @ sv_t
+    return t1 - t0, time.perf_counter() - t1
 
 
 def with_refresh(model, every: int | None):
@@ -133,7 +152,9 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
     scm = Covariances("scm")
     predict = est.predict_proba if est is not None else live.evaluator.predict_proba
 
-    chunk_t, sample_t, fast_t, base_t, base_chunk_t = [], [], [], [], []
+    chunk_t, sample_t, fast_t, base_t, base_chunk_t, floor_t, eigh_t, product_t = ([] for _ in range(8))
+    whiten = invsqrtm(model.reference)
+    sv_t = np.ascontiguousarray(np.asarray(model.params["support_vectors"], dtype=np.float64).T)
     names = ("dsp", "covariance", "tangent", "classifier", "decision")
     stages = {k: [] for k in names}
     stages_fast = {k: [] for k in names}
@@ -151,7 +172,11 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
         t0 = time.perf_counter()
         fast.process(x)
         fast_t.append((time.perf_counter() - t0) / chunk)
-        staged(probe, x, engine, stages)
+        covs, tv = staged(probe, x, engine, stages)
+        e, k_ = floor_of(covs, tv, whiten, sv_t)
+        eigh_t.append(e / chunk)
+        product_t.append(k_ / chunk)
+        floor_t.append((e + k_) / chunk)
         staged(probe_fast, x, engine, stages_fast)
         # Baseline: every sample of every 4th chunk, two samples of the others.
         total = 0.0
@@ -183,6 +208,9 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
         **stats("fast_us", fast_t),
         **stats("baseline_us", base_t),
         **stats("baseline_chunk_us", base_chunk_t),
+        **stats("floor_us", floor_t),
+        "floor_eigh_us_p50": pct(eigh_t, 50),
+        "floor_product_us_p50": pct(product_t, 50),
         "breakdown_us_p50": {k: pct(v, 50) for k, v in stages.items()},
         "breakdown_fast_us_p50": {k: pct(v, 50) for k, v in stages_fast.items()},
         "fast_exact_refreshes_per_sample": probe_fast.incremental.refreshes / (len(chunk_t) * chunk + warm - w)
