@@ -85,6 +85,9 @@ def pytest_collection_finish(session: pytest.Session) -> None:
     every test, and the test's own fixture starts them there."""
     if session.config.option.collectonly or os.environ.get("PYTEST_XDIST_WORKER"):
         return
-    modules = {item.module for item in session.items if item.get_closest_marker("background")}
-    for module in modules:
-        module.start_in_background()
+    selected: dict = {}
+    for item in session.items:
+        if item.get_closest_marker("background"):
+            selected.setdefault(item.module, []).append(item)
+    for module, items in selected.items():
+        module.start_in_background(items)

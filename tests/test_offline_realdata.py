@@ -79,15 +79,16 @@ _POOL: list[ThreadPoolExecutor] = []
 _ROOT: list[Path] = []
 
 
-def start_in_background() -> dict[int, Future]:
-    """Start every present subject's commands, two at a time (each is one single-threaded
-    process; the machine has two cores), at nice 19; idempotent."""
+def start_in_background(items: list[pytest.Item]) -> dict[int, Future]:
+    """Start the commands of the subjects that ``items`` (this module's selected tests) check
+    and that are present, two at a time (each is one single-threaded process; the machine has
+    two cores), at nice 19. Once per session: later calls return the same runs."""
     if not _POOL:
         pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="acceptance")
         _POOL.append(pool)
         root = Path(tempfile.mkdtemp(prefix="intentd-acceptance-"))
         _ROOT.append(root)
-        for s in (1, 2, 3, 4):
+        for s in sorted({item.callspec.params["subject"] for item in items}):
             if HAVE[s]:
                 (root / f"s{s}").mkdir()
                 _RUNS[s] = pool.submit(train_and_evaluate, s, root / f"s{s}", [])
@@ -112,10 +113,10 @@ def check(summary: dict) -> None:
 
 
 @pytest.fixture(scope="session")
-def full_grid_runs():
-    """The exact acceptance commands for every subject present (started by the session's
-    collection, or here when this module runs on an xdist worker)."""
-    yield start_in_background()
+def full_grid_runs(request):
+    """The acceptance commands of the selected subjects (started by the session's collection,
+    or here when this module runs on an xdist worker)."""
+    yield start_in_background([item for item in request.session.items if item.module is sys.modules[__name__]])
     for pool in _POOL:
         pool.shutdown(wait=True, cancel_futures=True)
     for root in _ROOT:
