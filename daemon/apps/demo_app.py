@@ -4,7 +4,8 @@ One command, no hardware, no router to install: an in-process Zenoh router on lo
 a synthetic EEG source with cues (or an EEGMMIDB replay with ``--dataset eegmmidb``), a
 calibration that trains a model when none is given (synthetic: on the session's first
 ``--calibration-trials`` trials; the live part is the rest of that session, as in the study's
-protocol), the daemon, and the MuJoCo robot adapter, all talking over real Zenoh sessions.
+protocol; EEGMMIDB: ``intentd train``'s default model of runs 3 and 7, prior included, then a
+replay of run 11), the daemon, and the MuJoCo robot adapter, all talking over real Zenoh sessions.
 The daemon is its own process (``intentd run`` on ``--out``/daemon.yaml, its log in
 ``--out``/daemon.log), as it is deployed: the robot's real-time loop and the source share
 this process, and the EEG processing runs beside them on the other core. Live decisions and
@@ -64,6 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 # Windows are labelled by their newest sample and span 2 s: those ending in the first second
 # after a cue mostly hold rest, those ending up to a second after the action still hold it.
 LABEL_PRE_S, LABEL_POST_S = -1.0, 1.0
+# EEGMMIDB replay: calibrated on the executed-movement runs 3 and 7, replayed on run 11.
+CALIBRATION_RUNS = (3, 7)
 # A fetch belongs to a trial when it starts between the trial's cue and LABEL_POST_S after its
 # action period (the same span that labels its windows); one that starts elsewhere is a fetch
 # during rest (false_fetches).
@@ -139,22 +142,25 @@ def calibrate_synthetic(rec, engine_cfg, out: Path, cue_offset_s: float) -> Path
     return path
 
 
-def calibrate_eegmmidb(data_path: str, subject: int, engine_cfg, out: Path):
+def calibrate_eegmmidb(data_path: str, subject: int, engine_cfg, out: Path) -> Path:
+    """Train on the subject's runs 3 and 7 as ``intentd train --dataset eegmmidb --runs 3,7``
+    does by default (grid search, rest stage, decision levels and cued span by CV, and the
+    cross-subject prior of the other subjects under ``data_path``); write ``out/model.npz``."""
     from daemon.core.model import save_model
     from daemon.datasets import load_eegmmidb
-    from daemon.offline.labelling import cue_labels
-    from daemon.offline.training import LabelledData, fit_model
+    from daemon.offline.prior import eegmmidb_sources
+    from daemon.offline.training import train_subject
 
     _progress("calibration: loading runs 3,7", 0.0)
-    items = []
-    for rec in load_eegmmidb(subject, [3, 7], data_path):
-        labels, tri = cue_labels(rec.n_samples, rec.events, rec.sfreq, pre_s=LABEL_PRE_S, post_s=LABEL_POST_S)
-        items.append(LabelledData(rec.data, rec.sfreq, rec.channels, labels, tri))
+    recordings = load_eegmmidb(subject, CALIBRATION_RUNS, data_path)
+    prior = eegmmidb_sources(data_path, CALIBRATION_RUNS, exclude=subject)
     _progress("calibration: loading runs 3,7", 1.0)
     _progress("calibration: training", 0.1)
-    res = fit_model(items, engine_cfg, {"dataset": "eegmmidb", "subject": subject, "runs": [3, 7]})
+    st = train_subject(recordings, engine_cfg, None,
+                       {"dataset": "eegmmidb", "subject": subject, "runs": list(CALIBRATION_RUNS)},
+                       prior_sources=prior or None)
     _progress("calibration: training", 1.0)
-    save_model(res.model, out / "model.npz")
+    save_model(st.result.model, out / "model.npz")
     return out / "model.npz"
 
 
@@ -357,7 +363,7 @@ async def demo(args: argparse.Namespace) -> dict:
             calibration = record_calibration(gen, args.calibration_trials)
             _progress("calibration: recording", 1.0)
         model_path = Path(args.model) if args.model else (
-            calibrate_eegmmidb(args.data_path, args.subject, calib, out) if gen is None
+            calibrate_eegmmidb(args.data_path, args.subject, base.engine, out) if gen is None
             else calibrate_synthetic(calibration, calib, out, gen.config.movement_delay_s))
         cued = args.mode == "cued"
         # Cued: the synthetic source's go cues are the cues (its left/right markers instruct);
