@@ -152,6 +152,32 @@ def test_train_cli_auto_prior_is_every_other_subject_of_the_data_path():
                                     "--prior-subjects", "1,2"]))
 
 
+@pytest.mark.skipif(not HAVE_DATA, reason="../shared/data (EEGMMIDB S001, S002) absent")
+def test_auto_prior_leaves_out_a_subject_whose_files_cannot_be_read(tmp_path):
+    from daemon.datasets import DatasetError, eegmmidb_path
+
+    # S001 and S003 real (S003 with S001's files), S002 a corrupt run 7: auto takes S001 and S003
+    # and says S002 is out
+    for s in (1, 2, 3):
+        for r in (3, 7):
+            dst = eegmmidb_path(tmp_path, s, r)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            if s == 2 and r == 7:
+                dst.write_bytes(b"0       not an EDF header")
+            else:
+                dst.symlink_to(eegmmidb_path(DATA, 2 if s == 2 else 1, r))
+    left_out: list[tuple[str, Exception]] = []
+    sources = eegmmidb_sources(tmp_path, [3, 7], exclude=4, skipped=lambda n, e: left_out.append((n, e)))
+    assert list(sources) == ["S001", "S003"]
+    assert [n for n, _ in left_out] == ["S002"] and isinstance(left_out[0][1], DatasetError)
+    assert "S002R07" in str(left_out[0][1])
+    # the limit counts the subjects taken: the next one takes the unreadable one's place
+    assert list(eegmmidb_sources(tmp_path, [3, 7], exclude=1, limit=1)) == ["S003"]
+    # a listed subject must load
+    with pytest.raises(DatasetError, match="S002R07"):
+        eegmmidb_sources(tmp_path, [3, 7], subjects=[2])
+
+
 def test_train_cli_prior_options_fail_clearly(tmp_path):
     from daemon.apps.train_app import add_arguments, prior_sources
 

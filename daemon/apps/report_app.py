@@ -201,7 +201,8 @@ def training_table(subject: int, train, test, base, args, bar) -> dict:
     chans = CHANNEL_SETS[found.best.channels]
     tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
     out: dict = {"search": found.table()[0], "prior": []}
-    sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject)
+    sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject,
+                               skipped=lambda name, exc: eprint(f"prior: {name} left out: {exc}"))
     if not sources or len(tr) < 2:
         return out
     bar("train prior", 0, 1)

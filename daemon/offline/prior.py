@@ -16,7 +16,7 @@ helping across runs (sessions), which folds of trials inside a run do not measur
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,20 +121,32 @@ def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: Eng
 
 
 def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
-                     subjects: Sequence[int] | None = None, limit: int = MAX_PRIOR_SUBJECTS) -> dict[str, list]:
+                     subjects: Sequence[int] | None = None, limit: int = MAX_PRIOR_SUBJECTS,
+                     skipped: Callable[[str, Exception], None] | None = None) -> dict[str, list]:
     """EEGMMIDB prior subjects' ``runs`` under ``data_path``, by name (``"S002"``).
 
     ``subjects`` None: every subject with all ``runs`` there except ``exclude``, at most
-    ``limit``, lowest numbers first. A listed subject equal to ``exclude`` is refused: the
-    subject being trained is never its own prior.
+    ``limit``, lowest numbers first; one whose files cannot be read is left out and given to
+    ``skipped(name, error)`` (the next subject takes its place), since a prior is optional. A
+    listed subject must load (its error is raised), and one equal to ``exclude`` is refused:
+    the subject being trained is never its own prior.
     """
-    from daemon.datasets import eegmmidb_subjects, load_eegmmidb
+    from daemon.datasets import DatasetError, eegmmidb_subjects, load_eegmmidb
 
-    if subjects is None:
-        subjects = [s for s in eegmmidb_subjects(data_path, runs) if s != exclude][:limit]
-    elif exclude in subjects:
-        raise PriorError(f"the prior subjects must not contain the subject being trained ({exclude})")
-    return {f"S{s:03d}": load_eegmmidb(s, runs, data_path) for s in subjects}
+    if subjects is not None:
+        if exclude in subjects:
+            raise PriorError(f"the prior subjects must not contain the subject being trained ({exclude})")
+        return {f"S{s:03d}": load_eegmmidb(s, runs, data_path) for s in subjects}
+    out: dict[str, list] = {}
+    for s in (s for s in eegmmidb_subjects(data_path, runs) if s != exclude):
+        if len(out) == limit:
+            break
+        try:
+            out[f"S{s:03d}"] = load_eegmmidb(s, runs, data_path)
+        except DatasetError as exc:
+            if skipped is not None:
+                skipped(f"S{s:03d}", exc)
+    return out
 
 
 @dataclass
