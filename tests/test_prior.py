@@ -18,11 +18,10 @@ HAVE_DATA = all((DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}
 
 
 def run(seed: int, amplitude: float, n_trials: int = 12, swap: bool = False, subject: str = "S000",
-        rest: bool = False) -> Recording:
+        rest: bool = False, fs: float = 160.0) -> Recording:
     """Cued 4 s trials after 4 s rest: a 10 Hz rhythm of ``amplitude`` on C4 (left) or C3 (right)
     over white noise of SD 5 (``swap``: the other way round, a subject the prior would mislead;
-    ``rest``: the rest periods marked as rest events too)."""
-    fs = 160.0
+    ``rest``: the rest periods marked as rest events too), sampled at ``fs``."""
     rng = np.random.default_rng(seed)
     trial = rest_len = int(4 * fs)
     x = rng.standard_normal((n_trials * (trial + rest_len) + rest_len, len(CHANNELS))) * 5.0
@@ -176,6 +175,23 @@ def test_auto_prior_leaves_out_a_subject_whose_files_cannot_be_read(tmp_path):
     # a listed subject must load
     with pytest.raises(DatasetError, match="S002R07"):
         eegmmidb_sources(tmp_path, [3, 7], subjects=[2])
+
+
+def test_a_subject_recorded_at_128_hz_takes_a_160_hz_prior_and_runs_live():
+    """EEGMMIDB recorded a few subjects (S088, S092, S100) at 128 Hz: the subject's runs and the
+    prior's may differ in rate, and both are windowed at the model's 160 Hz."""
+    from daemon.offline.evaluation import score, stream_run
+    from daemon.offline.training import train_subject
+
+    subject = [run(1, 6.0, fs=128.0, rest=True), run(2, 6.0, fs=128.0, rest=True)]
+    prior = {"S005": [run(5, 6.0, subject="S005"), run(6, 6.0, subject="S005")]}
+    st = train_subject(subject, engine(), space=_tiny_space(), prior_sources=prior)
+    assert st.result.model.provenance["prior_cv"]["subjects"] == ["S005"]
+    test = run(3, 6.0, fs=128.0)
+    out = stream_run(st.result.model, test)
+    assert len(out.samples.seq) == test.n_samples * 160 // 128  # the model's rate
+    # measured 0.89; 0.41 when the training windows' labels ignore the recording's rate
+    assert score(out.samples, test)["sample_accuracy"] > 0.8
 
 
 def test_train_cli_prior_options_fail_clearly(tmp_path):
