@@ -104,6 +104,17 @@ def staged(eng: StreamEngine, x: np.ndarray, engine, stages: dict[str, list[floa
     return covs, tv
 
 
+def support_vectors(model) -> np.ndarray:
+    """Every support vector the live path scores a window against: the left/right stage's and,
+    in a two-stage model, the rest stage's (when it reads the same features)."""
+    sv = [np.asarray(model.params["support_vectors"], dtype=np.float64)]
+    if model.rest is not None and "support_vectors" in model.rest.params:
+        rest = np.asarray(model.rest.params["support_vectors"], dtype=np.float64)
+        if rest.shape[1] == sv[0].shape[1]:
+            sv.append(rest)
+    return np.concatenate(sv)
+
+
 def floor_of(covs: np.ndarray, tv: np.ndarray, whiten: np.ndarray, sv_t: np.ndarray) -> tuple[float, float]:
     """The two steps exact mode cannot skip, bare, for one chunk (s each): one ``eigh`` of each
     whitened window covariance (the matrix log needs it) and the float64 product of the
@@ -154,7 +165,7 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
 
     chunk_t, sample_t, fast_t, base_t, base_chunk_t, floor_t, eigh_t, product_t = ([] for _ in range(8))
     whiten = invsqrtm(model.reference)
-    sv_t = np.ascontiguousarray(np.asarray(model.params["support_vectors"], dtype=np.float64).T)
+    sv_t = np.ascontiguousarray(support_vectors(model).T)
     names = ("dsp", "covariance", "tangent", "classifier", "decision")
     stages = {k: [] for k in names}
     stages_fast = {k: [] for k in names}
@@ -197,6 +208,7 @@ def bench(n: int, n_sv: int, seconds: float, chunk: int, seed: int, model_path: 
         "channels": n,
         "features": n * (n + 1) // 2,
         "support_vectors": int(model.params["support_vectors"].shape[0]),
+        "support_vectors_all_stages": int(sv_t.shape[1]),
         "model": model_path or "synthetic",
         "chunk": chunk,
         "fast_eig_refresh_every": fast_model.engine.features.eig_refresh_every,
