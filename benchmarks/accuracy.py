@@ -60,7 +60,7 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
     else:
         # As `intentd train`: the other subjects' runs 3 + 7 under the data path are the prior candidates.
         sources = eegmmidb_sources(data, [3, 7], exclude=subject) if prior else None
-        st = train_subject(train, engine, provenance=prov, rest=rest, prior_sources=sources or None)
+        st = train_subject(train, engine, provenance=prov, rest=rest, prior_sources=sources)
     model = st.result.model
     run = stream_run(model, test, chunk=16)
     samples = run.samples

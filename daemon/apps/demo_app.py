@@ -153,13 +153,12 @@ def calibrate_eegmmidb(data_path: str, subject: int, engine_cfg, out: Path) -> P
 
     _progress("calibration: loading runs 3,7", 0.0)
     recordings = load_eegmmidb(subject, CALIBRATION_RUNS, data_path)
-    prior = eegmmidb_sources(data_path, CALIBRATION_RUNS, exclude=subject,
-                             skipped=lambda name, exc: print(f"prior: {name} left out: {exc}", file=sys.stderr))
+    prior = eegmmidb_sources(data_path, CALIBRATION_RUNS, exclude=subject)
     _progress("calibration: loading runs 3,7", 1.0)
     _progress("calibration: training", 0.1)
     st = train_subject(recordings, engine_cfg, None,
                        {"dataset": "eegmmidb", "subject": subject, "runs": list(CALIBRATION_RUNS)},
-                       prior_sources=prior or None)
+                       prior_sources=prior)
     _progress("calibration: training", 1.0)
     save_model(st.result.model, out / "model.npz")
     return out / "model.npz"

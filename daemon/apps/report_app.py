@@ -36,7 +36,12 @@ from daemon.offline.prior import (
 )
 from daemon.offline.regions import CHANNEL_SETS, REGIONS, select
 from daemon.offline.search import SearchSpace, search
-from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues
+from daemon.offline.training import (
+    calibration_blocks,
+    fit_model,
+    labelled_from_cues,
+    refuse_own_recordings,
+)
 
 
 def _stride(text: str) -> int:
@@ -201,10 +206,10 @@ def training_table(subject: int, train, test, base, args, bar) -> dict:
     chans = CHANNEL_SETS[found.best.channels]
     tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
     out: dict = {"search": found.table()[0], "prior": []}
-    sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject,
-                               skipped=lambda name, exc: eprint(f"prior: {name} left out: {exc}"))
+    sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject)
     if not sources or len(tr) < 2:
         return out
+    refuse_own_recordings(tr, sources)
     bar("train prior", 0, 1)
     pv = prior_vectors(list(sources.values()), list(sources), engine, tr[0].channels, shift, max(args.stride, PRIOR_STRIDE))
     choice = choose_prior(tr, engine, shift, pv, stride=stride)

@@ -103,8 +103,7 @@ def prior_sources(args: argparse.Namespace) -> dict[str, list] | None:
     except ValueError:
         raise SystemExit(f"--prior-subjects must be auto, none or subject numbers, got {args.prior_subjects!r}") from None
     try:
-        sources = eegmmidb_sources(path, runs, int(args.subject) if eegmmidb else None, listed,
-                                   skipped=lambda name, exc: eprint(f"prior: {name} left out: {exc}"))
+        sources = eegmmidb_sources(path, runs, int(args.subject) if eegmmidb else None, listed)
     except (DatasetError, PriorError) as exc:
         raise SystemExit(f"intentd: error: prior: {exc}") from None
     if sources:

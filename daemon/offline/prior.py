@@ -25,6 +25,7 @@ from sklearn.svm import SVC
 from daemon.config.engine import EngineConfig
 from daemon.core.engine import features
 from daemon.core.features import TangentSpace
+from daemon.offline.inputs import eprint
 from daemon.offline.regions import select
 from daemon.offline.search import all_windows, window_labels
 from daemon.offline.training import training_reference
@@ -127,7 +128,8 @@ def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
 
     ``subjects`` None: every subject with all ``runs`` there except ``exclude``, at most
     ``limit``, lowest numbers first; one whose files cannot be read is left out and given to
-    ``skipped(name, error)`` (the next subject takes its place), since a prior is optional. A
+    ``skipped(name, error)`` (default: said on stderr; the next subject takes its place), since
+    a prior is optional. A
     listed subject must load (its error is raised), and one equal to ``exclude`` is refused:
     the subject being trained is never its own prior.
     """
@@ -144,9 +146,12 @@ def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
         try:
             out[f"S{s:03d}"] = load_eegmmidb(s, runs, data_path)
         except DatasetError as exc:
-            if skipped is not None:
-                skipped(f"S{s:03d}", exc)
+            (skipped or _say_left_out)(f"S{s:03d}", exc)
     return out
+
+
+def _say_left_out(name: str, exc: Exception) -> None:
+    eprint(f"prior: {name} left out: {exc}")
 
 
 @dataclass

@@ -304,15 +304,23 @@ def train_subject(
     return SubjectTraining(result, found, time.perf_counter() - t0)
 
 
-def _choose_prior(recs: Sequence, engine: EngineConfig, shift: float, sources: dict[str, Sequence],
-                  progress=None) -> tuple[Prior | None, EngineConfig, dict]:
-    """(prior or None, engine with the chosen C, provenance) by leave-one-run-out CV."""
-    from daemon.offline.prior import PriorError, choose_prior, prior_vectors
+def refuse_own_recordings(recs: Sequence, sources: dict[str, Sequence]) -> None:
+    """Raise :class:`~daemon.offline.prior.PriorError` if a prior source holds any of the
+    training recordings ``recs`` (by source name): a subject is never its own prior."""
+    from daemon.offline.prior import PriorError
 
     own = {r.source for r in recs if r.source}
     for name, rs in sources.items():
         if own & {r.source for r in rs}:
             raise PriorError(f"prior subject {name} holds training recordings of this subject")
+
+
+def _choose_prior(recs: Sequence, engine: EngineConfig, shift: float, sources: dict[str, Sequence],
+                  progress=None) -> tuple[Prior | None, EngineConfig, dict]:
+    """(prior or None, engine with the chosen C, provenance) by leave-one-run-out CV."""
+    from daemon.offline.prior import choose_prior, prior_vectors
+
+    refuse_own_recordings(recs, sources)
     if len(recs) < 2:
         return None, engine, {"skipped": "leave-one-run-out CV needs at least two training runs"}
     if progress:
