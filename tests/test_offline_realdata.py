@@ -32,7 +32,8 @@ HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.e
 # under, so a regression fails, and S003's and S004's fail without the prior.
 SAMPLE_FLOOR = {1: 0.63, 2: 0.65, 3: 0.60, 4: 0.75}
 # The default model has a rest stage and the evidence policy (issue 12): false directives per
-# minute of clean rest, measured 1.8 / 1.9 / 0.0 / 1.9 (docs/offline.md); 1.8 / 1.9 / 0.0 / 7.6
+# minute of clean rest, measured 0.0 / 1.9 / 0.0 / 1.9 (docs/offline.md; 1.8 / 1.9 / 0.0 / 1.9 before the
+# rest stage could learn from whole windows only); 1.8 / 1.9 / 0.0 / 7.6
 # without the prior, and today's binary models (`--no-rest`, study policy) make 21.8 / 15.2 /
 # 7.3 / 24.8: a rest stage that stops working fails, and so does S004 without the prior. (The
 # per-trial majority `decision_accuracy` of the per-sample labels is printed, not asserted:

@@ -221,3 +221,98 @@ def test_train_subject_gives_the_rest_stage_the_band_cv_chooses():
     # without candidates (the default) the rest stage reads the left/right features
     m0 = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid).result.model
     assert m0.engine.dsp.rest_band is None and "rest_band_cv" not in m0.provenance
+
+
+def test_whole_window_labels_keep_only_windows_after_their_states_onset():
+    from daemon.offline.labelling import whole_window_labels
+
+    events = [Event(0, 800, "rest"), Event(800, 480, "left"), Event(1280, 640, "rest"), Event(1920, 480, "right")]
+    lab, _ = cue_labels(2400, events, FS, 0.0, 0.0, rest_settle_s=2.0)
+    two = whole_window_labels(lab, events, FS, 2.0)
+    # intention from one window (320 samples) after each cue; clean rest already starts 2 s in
+    assert (two[:320] == NONE).all() and (two[320:800] == REST).all()
+    assert (two[800:1120] == NONE).all() and (two[1120:1280] == LEFT).all()
+    assert (two[1280:1600] == NONE).all() and (two[1600:1920] == REST).all()
+    assert (two[1920:2240] == NONE).all() and (two[2240:] == RIGHT).all()
+    # 3 s windows: the 3 s trial holds no whole window, rest waits 3 s; the input is not changed
+    three = whole_window_labels(lab, events, FS, 3.0)
+    assert (three[800:1280] == NONE).all() and (three[:480] == NONE).all() and (three[480:800] == REST).all()
+    assert (three[1600:1760] == NONE).all() and (three[1760:1920] == REST).all()
+    assert (lab[800:1280] == LEFT).all()
+    # a shifted span (0.5 s later) keeps its tail past the trial's end, which a rest onset does not clear
+    late, _ = cue_labels(2400, events, FS, -0.5, 0.5, rest_settle_s=2.0)
+    got = whole_window_labels(late, events, FS, 2.0)
+    assert (got[880:1120] == NONE).all() and (got[1120:1360] == LEFT).all()
+    # a span that starts before its cue (the motion-capture rule): windows before the cue are not intention
+    early, _ = cue_labels(2400, events, FS, 0.5, 0.0, rest_settle_s=2.0)
+    got = whole_window_labels(early, events, FS, 2.0)
+    assert (early[720:800] == LEFT).all() and (got[720:1120] == NONE).all() and (got[1120:1280] == LEFT).all()
+
+
+def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
+    from daemon.core.classifier import fit_classifier
+    from daemon.core.classifier.staged import rest_targets
+    from daemon.offline.training import WindowSet, fit_windows, windows_of, with_rest_labels
+
+    engine = parse_config({"engine": {"features": {"train_stride": 8}}}, {}).engine
+    ws = windows_of([rest_recording()], engine)
+    plain = fit_windows(ws, CHANNELS, engine)
+    # labels equal to y: the same model, array for array
+    same = fit_windows(WindowSet(ws.covs, ws.y, ws.groups, ws.y.copy()), CHANNELS, engine)
+    assert same.model.model_id == plain.model.model_id
+    # every other labelled window left out of the rest stage only
+    y_rest = np.where(np.arange(len(ws.y)) % 2 == 0, ws.y, -1)
+    part = fit_windows(WindowSet(ws.covs, ws.y, ws.groups, y_rest), CHANNELS, engine)
+    m = y_rest >= 0
+    direct = fit_classifier(engine.classifier, part.features[m], rest_targets(y_rest[m]), ws.groups[m])
+    for k, v in direct.params.items():
+        np.testing.assert_array_equal(part.model.rest.params[k], v)
+    for k, v in plain.model.params.items():  # the left/right stage and the reference do not change
+        np.testing.assert_array_equal(part.model.params[k], v)
+    np.testing.assert_array_equal(part.model.reference, plain.model.reference)
+    assert part.model.model_id != plain.model.model_id
+    # refitting only the rest stage of the plain fit gives the same model
+    assert with_rest_labels(plain, y_rest).model.model_id == part.model.model_id
+    with pytest.raises(ValueError, match="rest and intention"):
+        fit_windows(WindowSet(ws.covs, ws.y, ws.groups, np.where(ws.y == 2, -1, ws.y)), CHANNELS, engine)
+
+
+def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
+    from daemon.datasets import Recording
+    from daemon.offline.labelling import RestWindows
+    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
+
+    recs = []
+    for seed in (1, 2):
+        x, events = rest_events(n_trials=8, seed=seed)
+        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
+    space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
+                        gammas=(1.0,), study_point=False)
+    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    base = parse_config({}, {}).engine
+    both = train_subject(recs, base, space, policy_grid=grid).result.model
+    table = both.provenance["decision_search"]["rest_windows"]
+    assert set(table) == {"labelled", "whole"} and sum(v["chosen"] for v in table.values()) == 1
+    assert table[both.provenance["labelling"]["rest_windows"]]["chosen"]
+    # only "whole": the final rest stage is the one fitted on whole windows of the model's 2 s
+    m = train_subject(recs, base, space, policy_grid=grid, rest_windows=(RestWindows.WHOLE,)).result.model
+    assert m.provenance["labelling"]["rest_windows"] == "whole"
+    items = [calibration_blocks(labelled_from_cues(r, 0.0, 0.0, 2.0, 2.0)) for r in recs]
+    want = fit_model(items, m.engine).model
+    for k, v in want.rest.params.items():
+        np.testing.assert_array_equal(m.rest.params[k], v)
+    other = fit_model([calibration_blocks(labelled_from_cues(r, 0.0, 0.0, 2.0)) for r in recs], m.engine).model
+    assert not all(np.array_equal(m.rest.params[k], v) for k, v in other.rest.params.items())
+
+
+def test_policy_rank_prefers_accuracy_within_the_false_directive_limit():
+    from daemon.offline.search import PolicyCandidate, policy_rank
+
+    def cand(acc, false):
+        return PolicyCandidate(1.0, 0.3, 10.0, 0.5, 0.0, 3.0, acc, false)
+
+    pts = [cand(0.9, 3.0), cand(0.4, 1.0), cand(0.5, 1.4), cand(0.5, 0.5)]
+    assert max(pts, key=lambda c: policy_rank(c, 1.5)) is pts[3]  # same accuracy, fewer false
+    over = [cand(0.9, 3.0), cand(0.2, 2.0), cand(0.3, 2.0)]
+    assert max(over, key=lambda c: policy_rank(c, 1.5)) is over[2]  # none within: fewest false, then accuracy

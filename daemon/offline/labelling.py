@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -30,6 +31,18 @@ from daemon.core.classifier.base import CLASSES
 
 LEFT, RIGHT, NONE, REST = 0, 1, -1, 2
 REST_SETTLE_S = 2.0  # a 2 s window ending this long after rest starts holds rest only
+
+
+class RestWindows(StrEnum):
+    """Which labelled windows a model's rest-vs-intention stage learns from.
+
+    ``labelled``: every labelled window (the left/right stage's span and clean rest).
+    ``whole``: only the windows that start at or after their state's onset (:func:`whole_window_labels`),
+    so none mixes the rest before a cue with the movement after it.
+    """
+
+    LABELLED = "labelled"
+    WHOLE = "whole"
 
 
 def _number_in_time(labels: np.ndarray) -> np.ndarray:
@@ -96,6 +109,32 @@ def cue_labels(
             trials[a:b] = trial
         trial += 1
     return labels, trials
+
+
+def whole_window_labels(labels: np.ndarray, events: Sequence, sfreq: float, window_s: float) -> np.ndarray:
+    """``labels`` where the window of ``window_s`` ending at a sample lies after its state's onset.
+
+    A window is labelled by its newest sample, so one ending less than a window after a cue
+    holds the rest before the cue as well (with a label shift of 0.5 s and a 3 s window, 83% of
+    the first intention window is rest), and one ending less than a window after a rest onset
+    holds the movement before it. Those samples become unlabelled (-1): a left/right event's
+    label from a window before its onset (a span that starts early) to a window after it, and
+    a rest event's rest label in the window after its onset. The rest-vs-intention stage learns
+    from what remains (:attr:`RestWindows.WHOLE`); the left/right stage keeps ``labels``.
+    """
+    out = labels.copy()
+    w = int(round(window_s * sfreq))
+    for ev in events:
+        if ev.label in CLASSES:
+            code = CLASSES.index(ev.label)
+        elif ev.label == "rest":
+            code = REST
+        else:
+            continue
+        a, b = max(0, ev.onset - (w if code != REST else 0)), min(len(out), ev.onset + w)
+        seg = out[a:b]
+        seg[seg == code] = NONE
+    return out
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from daemon.config.engine import EngineConfig
 from daemon.core.decision.vocab import CueRule
 from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
-from daemon.offline.labelling import cue_labels
+from daemon.offline.labelling import RestWindows, cue_labels, whole_window_labels
 from daemon.offline.regions import CHANNEL_SETS, select
 
 if TYPE_CHECKING:  # a type only: prior.py imports this module
@@ -324,6 +324,7 @@ class DecisionSearch:
     cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy (cue_rule)
     cue_rule: CueRule = CueRule.MEAN_LOG_ODDS  # cued mode's rule, chosen with the span
     cue_rules: dict[str, float] = field(default_factory=dict)  # rule -> CV accuracy at its best span
+    rest_windows: RestWindows = RestWindows.LABELLED  # what the out-of-fold rest stages learnt from
 
     def curve(self) -> list[dict]:
         """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
@@ -352,6 +353,24 @@ def labelled_windows(recordings: Sequence, engine: EngineConfig, stride: int, sh
     return w, y, g
 
 
+def rest_window_s(engine: EngineConfig) -> float:
+    """The longest covariance window of ``engine`` in seconds: what :attr:`RestWindows.WHOLE` waits for."""
+    return max(engine.features.windows) / engine.dsp.sfreq
+
+
+def rest_stage_labels(recordings: Sequence, w: Windows, shift: float, settle_s: float,
+                      rest_windows: RestWindows, engine: EngineConfig) -> np.ndarray | None:
+    """The rest stage's label of each window of :func:`labelled_windows` (None: its ``y``)."""
+    if RestWindows(rest_windows) is RestWindows.LABELLED:
+        return None
+    out = np.full(len(w.sample), -1, dtype=np.int64)
+    for k, rec in enumerate(recordings):
+        lab, _ = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
+        m = w.recording == k
+        out[m] = whole_window_labels(lab, rec.events, rec.sfreq, rest_window_s(engine))[w.sample[m]]
+    return out
+
+
 @dataclass
 class OutOfFold:
     """Out-of-fold [p_left, p_right, p_rest] of every ``stride``-th window, in time order, per
@@ -362,18 +381,31 @@ class OutOfFold:
 
 
 def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
-                settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None) -> OutOfFold:
+                settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None,
+                rest_windows: RestWindows = RestWindows.LABELLED) -> OutOfFold:
     """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
 
     Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages, with the
-    cross-subject ``prior`` if the final fit has one) on the other blocks' labelled windows
-    (every ``train_stride``-th sample, as the final fit) and predicts every window of the
-    held-out block, labelled or not, so the policy runs on a realistic stream.
+    cross-subject ``prior`` if the final fit has one, the rest stage on ``rest_windows``) on the
+    other blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and
+    predicts every window of the held-out block, labelled or not, so the policy runs on a
+    realistic stream.
     """
+    kind = RestWindows(rest_windows)
+    return out_of_folds(recordings, engine, shift, folds, stride, settle_s, train_stride, prior, (kind,))[kind]
+
+
+def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
+                 settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None,
+                 kinds: Sequence[RestWindows] = tuple(RestWindows)) -> dict[RestWindows, OutOfFold]:
+    """:func:`out_of_fold` for each of ``kinds`` of rest-stage windows at once: per fold the
+    reference and the left/right stage are fitted once, the rest stage once per kind."""
     from daemon.core.engine import make_tangent, model_evaluator
-    from daemon.offline.training import WindowSet, fit_windows
+    from daemon.offline.training import WindowSet, fit_windows, with_rest_labels
 
     w, y, g = labelled_windows(recordings, engine, stride, shift, settle_s)
+    kinds = [RestWindows(k) for k in kinds]
+    yr = {k: rest_stage_labels(recordings, w, shift, settle_s, k, engine) for k in kinds}
     blocks = trial_blocks(g, folds)
     # Unlabelled windows belong to the block of the labelled window before them (after: at the start).
     lab_idx = np.flatnonzero(blocks >= 0)
@@ -381,30 +413,34 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
     fold_of = np.where(blocks >= 0, blocks, blocks[lab_idx[pos]])
     fs = engine.dsp.sfreq / stride
     every = max(1, train_stride // stride)
-    segments = []
+    segments: dict[RestWindows, list] = {k: [] for k in kinds}
     channels = list(recordings[0].channels)
     for b in range(folds):
         tr = np.flatnonzero((fold_of != b) & (y >= 0))[::every]
         if not {0, 1, 2} <= set(np.unique(y[tr]).tolist()):
             continue
-        res = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr]), channels, engine, prior=prior)
-        m = res.model
-        ev = model_evaluator(m)
         te = np.flatnonzero(fold_of == b)
-        x, valid = features(w.covs[te], "tangent", make_tangent(m))
-        p = np.full((len(te), 3), np.nan)
-        p[valid] = ev.predict_proba(x[valid])
-        # Contiguous runs of held-out windows of one recording.
-        cut = np.flatnonzero((np.diff(te) != 1) | (np.diff(w.recording[te]) != 0)) + 1
-        for seg in np.split(np.arange(len(te)), cut):
-            i = te[seg]
-            segments.append((int(w.recording[i[0]]), w.sample[i], p[seg]))
-    return OutOfFold(segments, fs)
+        first = None
+        for k in kinds:
+            labels = None if yr[k] is None else yr[k][tr]
+            if first is None:
+                res = first = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr], labels), channels, engine, prior=prior)
+                x, valid = features(w.covs[te], "tangent", make_tangent(res.model))
+            else:
+                res = with_rest_labels(first, y[tr] if labels is None else labels)
+            p = np.full((len(te), 3), np.nan)
+            p[valid] = model_evaluator(res.model).predict_proba(x[valid])
+            # Contiguous runs of held-out windows of one recording.
+            cut = np.flatnonzero((np.diff(te) != 1) | (np.diff(w.recording[te]) != 0)) + 1
+            for seg in np.split(np.arange(len(te)), cut):
+                i = te[seg]
+                segments[k].append((int(w.recording[i[0]]), w.sample[i], p[seg]))
+    return {k: OutOfFold(segments[k], fs) for k in kinds}
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
                     oof: OutOfFold | None = None, cue_offset_s: float = 0.0,
-                    prior: Prior | None = None) -> DecisionSearch:
+                    prior: Prior | None = None, rest_windows: RestWindows = RestWindows.LABELLED) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
@@ -416,7 +452,8 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     from daemon.offline.outcomes import clean_rest_of, trials_of
 
     grid = grid or PolicyGrid()
-    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior)
+    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
+                             rest_windows=rest_windows)
     segs = []
     for k, samples, p in oof.segments:
         rec = recordings[k]
@@ -435,11 +472,42 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     # ties: the earlier answer, then the rule listed first
     cue_rule, cue_span = max(cued, key=lambda k: (cued[k], -k[1][1], -k[1][0], -rules.index(k[0])))
     spans = {span: v for (r, span), v in cued.items() if r is cue_rule}
-    fine = [c for c in out if c.false_per_min <= grid.max_false_per_min]
-    best = (max(fine, key=lambda c: (c.directive_accuracy, -c.false_per_min)) if fine
-            else min(out, key=lambda c: (c.false_per_min, -c.directive_accuracy)))
+    best = max(out, key=lambda c: policy_rank(c, grid.max_false_per_min))
     return DecisionSearch(best, out, cue_span, spans, cue_rule,
-                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules})
+                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules},
+                          RestWindows(rest_windows))
+
+
+def policy_rank(c: PolicyCandidate, max_false_per_min: float) -> tuple:
+    """Preference order of policy candidates (higher is better): those within ``max_false_per_min``
+    first, by directive accuracy, then fewer false directives; the others by fewer false
+    directives, then accuracy."""
+    if c.false_per_min <= max_false_per_min:
+        return (True, c.directive_accuracy, -c.false_per_min)
+    return (False, -c.false_per_min, c.directive_accuracy)
+
+
+def choose_rest_windows(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
+                        cue_offset_s: float = 0.0, prior: Prior | None = None,
+                        candidates: Sequence[RestWindows] = tuple(RestWindows)) -> tuple[DecisionSearch, dict]:
+    """:func:`search_decision` with the rest stage learning from each :class:`RestWindows`; the
+    one whose best policy ranks highest (:func:`policy_rank`) wins, ties to the first of
+    ``candidates`` (``labelled``: every labelled window, as before there was a choice).
+
+    Only the rest stage differs between the candidates (the left/right stage and the reference
+    are the same), so the cued choice is the same; what is compared is the self-paced
+    operating point. Returns the winning search and, per candidate, its best CV point.
+    """
+    grid = grid or PolicyGrid()
+    oofs = out_of_folds(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
+                        kinds=candidates)
+    found = [search_decision(recordings, engine, shift, grid, oof, cue_offset_s, prior, kind)
+             for kind, oof in oofs.items()]
+    best = max(found, key=lambda d: policy_rank(d.best, grid.max_false_per_min))
+    table = {d.rest_windows.value: {"cv_directive_accuracy": d.best.directive_accuracy,
+                                    "cv_false_directives_per_min": d.best.false_per_min,
+                                    "chosen": d is best} for d in found}
+    return best, table
 
 
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,

@@ -13,6 +13,7 @@ intention windows.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,13 +37,18 @@ if TYPE_CHECKING:  # a type only: prior.py imports this module
 
 @dataclass(frozen=True)
 class LabelledData:
-    """One recording with per-sample labels (0 left, 1 right, 2 rest, -1 none) and trial ids (-1 none)."""
+    """One recording with per-sample labels (0 left, 1 right, 2 rest, -1 none) and trial ids (-1 none).
+
+    ``rest_labels`` (optional): the labels the rest stage learns from, a subset of ``labels``
+    (:func:`daemon.offline.labelling.whole_window_labels`); None: ``labels``.
+    """
 
     data: np.ndarray
     sfreq: float
     channels: Sequence[str]
     labels: np.ndarray
     trials: np.ndarray
+    rest_labels: np.ndarray | None = None
 
 
 @dataclass
@@ -50,6 +56,7 @@ class WindowSet:
     covs: np.ndarray  # (K, n, n) regularised, or (K, n_branches, n, n) for a filter bank
     y: np.ndarray  # (K,)
     groups: np.ndarray  # (K,) trial ids, unique across recordings
+    y_rest: np.ndarray | None = None  # (K,) the rest stage's labels (-1: not learnt from); None: y
 
 
 @dataclass
@@ -58,12 +65,13 @@ class TrainResult:
     trained: Trained  # the left/right classifier
     windows: WindowSet
     rest: Trained | None = None  # the rest-vs-intention stage, when rest windows were given
+    features: np.ndarray | None = None  # (K, d) the windows' feature vectors at the model's reference
 
 
 def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int | None = None) -> WindowSet:
     """Labelled windows of several recordings (trial ids made unique across recordings)."""
     stride = engine.features.train_stride if stride is None else stride
-    covs, ys, gs = [], [], []
+    covs, ys, gs, rs = [], [], [], []
     offset = 0
     for item in items:
         c, idx = batch_covariances(item.data, item.sfreq, engine, stride=stride)
@@ -73,13 +81,16 @@ def windows_of(items: Sequence[LabelledData], engine: EngineConfig, stride: int 
         covs.append(c[keep])
         ys.append(lab[keep].astype(np.int64))
         gs.append(tri[keep] + offset)
+        rs.append((lab if item.rest_labels is None else item.rest_labels[src])[keep].astype(np.int64))
         offset += int(item.trials.max(initial=-1)) + 1
     n = len(items[0].channels)
     stack = (len(engine.branches),) if len(engine.branches) > 1 else ()
+    empty = np.zeros(0, np.int64)
     return WindowSet(
         np.concatenate(covs) if covs else np.zeros((0, *stack, n, n)),
-        np.concatenate(ys) if ys else np.zeros(0, np.int64),
-        np.concatenate(gs) if gs else np.zeros(0, np.int64),
+        np.concatenate(ys) if ys else empty,
+        np.concatenate(gs) if gs else empty,
+        np.concatenate(rs) if any(it.rest_labels is not None for it in items) else None,
     )
 
 
@@ -107,9 +118,9 @@ def fit_windows(
 ) -> TrainResult:
     """Reference = Riemannian mean of the training covariances; classifier on tangent vectors.
 
-    With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows and
-    the left/right classifier on the others; with ``dsp.rest_band`` each stage on its own
-    branches' columns (``EngineConfig.stage_branches``). A ``prior``
+    With rest windows (label 2) a second, rest-vs-intention stage is fitted on all windows (or
+    those ``ws.y_rest`` labels) and the left/right classifier on the others; with
+    ``dsp.rest_band`` each stage on its own branches' columns (``EngineConfig.stage_branches``). A ``prior``
     (:class:`daemon.offline.prior.Prior`) is pooled into the left/right classifier's windows,
     weighted; the rest stage and the reference use the new subject's windows only.
     """
@@ -128,8 +139,7 @@ def fit_windows(
         raise ValueError("dsp.rest_band needs rest windows (label 2) to train the rest stage on")
     lr = ws.y < 2
     n, nb = ws.covs.shape[-1], len(engine.branches)
-    own, rest_branches = (branch_columns(n, b, nb) for b in engine.stage_branches)
-    x_lr = stage_columns(x, own)
+    x_lr = stage_columns(x, branch_columns(n, engine.stage_branches[0], nb))
     if prior is None:
         trained = fit_classifier(engine.classifier, x_lr[lr], ws.y[lr], ws.groups[lr], covs=ws.covs[lr])
     else:
@@ -139,9 +149,7 @@ def fit_windows(
             raise ValueError("a cross-subject prior needs single-branch left/right features (no filter bank)")
         xp, yp, gp, sw = prior.pooled(x_lr[lr], ws.y[lr], ws.groups[lr])
         trained = fit_classifier(engine.classifier, xp, yp, gp, sample_weight=sw)
-    rest = None
-    if with_rest:
-        rest = fit_classifier(rest_classifier(engine), stage_columns(x, rest_branches), rest_targets(ws.y), ws.groups)
+    rest = fit_rest_stage(x, ws.y if ws.y_rest is None else ws.y_rest, ws.groups, engine, n) if with_rest else None
     prov = {
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "n_windows": int(len(ws.y)),
@@ -153,7 +161,27 @@ def fit_windows(
     stage = RestStage(engine.classifier.kind, rest.params) if rest is not None else None
     model = with_id(Model(tuple(channels), engine, reference, engine.classifier.kind, trained.params, prov,
                           rest=stage))
-    return TrainResult(model, trained, ws, rest)
+    return TrainResult(model, trained, ws, rest, x)
+
+
+def fit_rest_stage(x: np.ndarray, y_rest: np.ndarray, groups: np.ndarray, engine: EngineConfig,
+                   n_channels: int) -> Trained:
+    """The rest-vs-intention stage, fitted on the feature vectors ``x`` of the windows ``y_rest``
+    labels (0/1 intention, 2 rest, -1 not learnt from), on its own branches' columns."""
+    m = y_rest >= 0
+    if not ((y_rest[m] == 2).any() and (y_rest[m] < 2).any()):
+        raise ValueError("the rest stage needs rest and intention windows to learn from")
+    cols = branch_columns(n_channels, engine.stage_branches[1], len(engine.branches))
+    return fit_classifier(rest_classifier(engine), stage_columns(x, cols)[m], rest_targets(y_rest[m]), groups[m])
+
+
+def with_rest_labels(result: TrainResult, y_rest: np.ndarray) -> TrainResult:
+    """``result`` with its rest stage refitted on the windows ``y_rest`` labels: the same
+    reference and left/right stage, so candidates for the rest stage's windows share one fit."""
+    m, ws = result.model, result.windows
+    rest = fit_rest_stage(result.features, y_rest, ws.groups, m.engine, ws.covs.shape[-1])
+    model = with_id(dataclasses.replace(m, rest=RestStage(m.engine.classifier.kind, rest.params)))
+    return TrainResult(model, result.trained, WindowSet(ws.covs, ws.y, ws.groups, y_rest), rest, result.features)
 
 
 def fit_model(
@@ -167,7 +195,7 @@ def fit_model(
 
 
 def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0,
-                       rest_settle_s: float | None = None) -> LabelledData:
+                       rest_settle_s: float | None = None, rest_window_s: float | None = None) -> LabelledData:
     """A :class:`~daemon.datasets.Recording` labelled from its left/right events.
 
     Parameters
@@ -178,12 +206,17 @@ def labelled_from_cues(recording, pre_s: float = 0.0, post_s: float = 0.0,
         ``pre_s=-1, post_s=1`` shifts the span one second later.
     rest_settle_s : float, optional
         Also label clean rest from the recording's rest events (see ``cue_labels``).
+    rest_window_s : float, optional
+        The rest stage learns only from whole windows of this length
+        (:func:`daemon.offline.labelling.whole_window_labels`); None: from every labelled window.
     """
-    from daemon.offline.labelling import cue_labels
+    from daemon.offline.labelling import cue_labels, whole_window_labels
 
     labels, trials = cue_labels(recording.n_samples, recording.events, recording.sfreq, pre_s, post_s,
                                 rest_settle_s)
-    return LabelledData(recording.data, recording.sfreq, recording.channels, labels, trials)
+    rest = (None if rest_window_s is None
+            else whole_window_labels(labels, recording.events, recording.sfreq, rest_window_s))
+    return LabelledData(recording.data, recording.sfreq, recording.channels, labels, trials, rest)
 
 
 def calibration_blocks(item: LabelledData, n_blocks: int = 4) -> LabelledData:
@@ -197,7 +230,7 @@ def calibration_blocks(item: LabelledData, n_blocks: int = 4) -> LabelledData:
     from daemon.offline.search import trial_blocks
 
     blocks = trial_blocks(item.trials, n_blocks)
-    return LabelledData(item.data, item.sfreq, item.channels, item.labels, blocks)
+    return LabelledData(item.data, item.sfreq, item.channels, item.labels, blocks, item.rest_labels)
 
 
 @dataclass
@@ -212,7 +245,7 @@ class SubjectTraining:
 def train_subject(
     recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
     rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0, rest_bands: Sequence = (),
-    prior_sources: dict[str, Sequence] | None = None,
+    prior_sources: dict[str, Sequence] | None = None, rest_windows: Sequence | None = None,
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -236,6 +269,9 @@ def train_subject(
         Candidate bands of the rest stage's own branch (``dsp.rest_band``), chosen by
         :func:`daemon.offline.search.choose_rest_band` against the left/right features; empty
         (the default): the rest stage reads the left/right features.
+    rest_windows : sequence of daemon.offline.labelling.RestWindows, optional
+        Candidates for the windows the rest stage learns from, chosen with the decision levels
+        by :func:`daemon.offline.search.choose_rest_windows` (default: all of them).
     cue_offset_s : float
         Cued mode's cue relative to each left/right event (s): 0 when those markers are the
         cues, the go delay when go markers are (see :func:`daemon.offline.search.search_decision`).
@@ -248,13 +284,14 @@ def train_subject(
 
     from threadpoolctl import threadpool_limits
 
-    from daemon.offline.labelling import REST_SETTLE_S
+    from daemon.offline.labelling import REST_SETTLE_S, RestWindows
     from daemon.offline.regions import CHANNEL_SETS, select
     from daemon.offline.search import (
         choose_rest_band,
+        choose_rest_windows,
         compare_rest_structures,
+        rest_window_s,
         search,
-        search_decision,
     )
 
     t0 = time.perf_counter()
@@ -276,6 +313,7 @@ def train_subject(
     }
     with threadpool_limits(1):
         prior = None
+        candidates, chosen = rest_windows, RestWindows.LABELLED
         if prior_sources:
             prior, engine, prov["prior_cv"] = _choose_prior(recs, engine, shift, prior_sources, progress)
         if with_rest:
@@ -287,19 +325,23 @@ def train_subject(
                 engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
                 prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band),
                                         "candidates": rb.table()}
-            ds = search_decision(recs, engine, shift, policy_grid, cue_offset_s=cue_offset_s, prior=prior)
+            ds, rest_windows_cv = choose_rest_windows(recs, engine, shift, policy_grid, cue_offset_s, prior,
+                                                      candidates or tuple(RestWindows))
+            chosen = ds.rest_windows
+            prov["labelling"]["rest_windows"] = chosen.value
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
                 update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
                                                 "cv_false_directives_per_min": ds.best.false_per_min},
                                        "curve": ds.curve(), "n_candidates": len(ds.candidates),
                                        "cue_span_s": list(ds.cue_span), "cue_rule": ds.cue_rule.value,
-                                       "cue_rules": ds.cue_rules,
+                                       "cue_rules": ds.cue_rules, "rest_windows": rest_windows_cv,
                                        "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
                                                      for k, v in ds.cue_spans.items()]}
             if progress:
                 progress("decision levels (out-of-fold)", 1, 1)
-        items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle)) for r in recs]
+        whole = rest_window_s(engine) if chosen is RestWindows.WHOLE else None
+        items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle, whole)) for r in recs]
         result = fit_model(items, engine, prov, prior)
     return SubjectTraining(result, found, time.perf_counter() - t0)
 
