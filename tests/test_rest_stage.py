@@ -281,7 +281,12 @@ def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
     from daemon.datasets import Recording
     from daemon.offline.labelling import RestWindows
     from daemon.offline.search import PolicyGrid, SearchSpace
-    from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
+    from daemon.offline.training import (
+        calibration_blocks,
+        fit_model,
+        labelled_from_cues,
+        train_subject,
+    )
 
     recs = []
     for seed in (1, 2):
