@@ -51,6 +51,8 @@ engine:  # signal path and classifier
     eig_refresh_every: 1
     # use every N-th window for training (neighbours are near duplicates) (int; >= 1, <= 1024)
     train_stride: 8
+    # covariance window of the rest stage's own branch in samples (models with a rest stage; chosen by CV at training); null: the rest stage reads the left/right classifier's features (int | None; >= 16, <= 16384)
+    rest_window: null
   classifier:  # classifier
     # classifier: RBF-SVM (study), logistic regression, MLP, random forest, or MDM (one of svm / logreg / mlp / forest / mdm)
     kind: "svm"

@@ -94,7 +94,7 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
             else None,
             "prior": {k: model.provenance["prior_cv"][k] for k in ("subjects", "chosen_weight", "C")}
             if "prior_cv" in model.provenance else None,
-            "rest_windows": model.provenance.get("decision_search", {}).get("rest_windows"),
+            "rest_stage": model.provenance.get("decision_search", {}).get("rest_stage"),
             "policy": run.policy.value,
             "decision_levels": model.engine.decision.model_dump(
                 include={"tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s"}),

@@ -257,9 +257,14 @@ def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
     engine = parse_config({"engine": {"features": {"train_stride": 8}}}, {}).engine
     ws = windows_of([rest_recording()], engine)
     plain = fit_windows(ws, CHANNELS, engine)
+    def arrays(m):  # what the model computes with (its id also hashes the provenance's creation time)
+        return [m.reference, *m.params.values(), *m.rest.params.values()]
+
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(arrays(a), arrays(b), strict=True))
+
     # labels equal to y: the same model, array for array
-    same = fit_windows(WindowSet(ws.covs, ws.y, ws.groups, ws.y.copy()), CHANNELS, engine)
-    assert same.model.model_id == plain.model.model_id
+    assert same(fit_windows(WindowSet(ws.covs, ws.y, ws.groups, ws.y.copy()), CHANNELS, engine).model, plain.model)
     # every other labelled window left out of the rest stage only
     y_rest = np.where(np.arange(len(ws.y)) % 2 == 0, ws.y, -1)
     part = fit_windows(WindowSet(ws.covs, ws.y, ws.groups, y_rest), CHANNELS, engine)
@@ -270,9 +275,9 @@ def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
     for k, v in plain.model.params.items():  # the left/right stage and the reference do not change
         np.testing.assert_array_equal(part.model.params[k], v)
     np.testing.assert_array_equal(part.model.reference, plain.model.reference)
-    assert part.model.model_id != plain.model.model_id
+    assert not same(part.model, plain.model)
     # refitting only the rest stage of the plain fit gives the same model
-    assert with_rest_labels(plain, y_rest).model.model_id == part.model.model_id
+    assert same(with_rest_labels(plain, y_rest).model, part.model)
     with pytest.raises(ValueError, match="rest and intention"):
         fit_windows(WindowSet(ws.covs, ws.y, ws.groups, np.where(ws.y == 2, -1, ws.y)), CHANNELS, engine)
 
@@ -280,7 +285,7 @@ def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
 def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
     from daemon.datasets import Recording
     from daemon.offline.labelling import RestWindows
-    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.search import PolicyGrid, RestStageCandidate, SearchSpace
     from daemon.offline.training import (
         calibration_blocks,
         fit_model,
@@ -296,12 +301,16 @@ def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
                         gammas=(1.0,), study_point=False)
     grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
     base = parse_config({}, {}).engine
-    both = train_subject(recs, base, space, policy_grid=grid).result.model
-    table = both.provenance["decision_search"]["rest_windows"]
-    assert set(table) == {"labelled", "whole"} and sum(v["chosen"] for v in table.values()) == 1
-    assert table[both.provenance["labelling"]["rest_windows"]]["chosen"]
+    every = train_subject(recs, base, space, policy_grid=grid).result.model
+    table = every.provenance["decision_search"]["rest_stage"]
+    assert [(c["windows"], c["rest_window_s"]) for c in table] == [("labelled", None), ("whole", None), ("whole", 1.0)]
+    assert sum(c["chosen"] for c in table) == 1
+    won = next(c for c in table if c["chosen"])
+    assert every.provenance["labelling"]["rest_windows"] == won["windows"]
+    assert every.engine.features.rest_window == (None if won["rest_window_s"] is None else 160)
     # only "whole": the final rest stage is the one fitted on whole windows of the model's 2 s
-    m = train_subject(recs, base, space, policy_grid=grid, rest_windows=(RestWindows.WHOLE,)).result.model
+    m = train_subject(recs, base, space, policy_grid=grid,
+                      rest_stages=(RestStageCandidate(RestWindows.WHOLE),)).result.model
     assert m.provenance["labelling"]["rest_windows"] == "whole"
     items = [calibration_blocks(labelled_from_cues(r, 0.0, 0.0, 2.0, 2.0)) for r in recs]
     want = fit_model(items, m.engine).model
@@ -321,3 +330,59 @@ def test_policy_rank_prefers_accuracy_within_the_false_directive_limit():
     assert max(pts, key=lambda c: policy_rank(c, 1.5)) is pts[3]  # same accuracy, fewer false
     over = [cand(0.9, 3.0), cand(0.2, 2.0), cand(0.3, 2.0)]
     assert max(over, key=lambda c: policy_rank(c, 1.5)) is over[2]  # none within: fewest false, then accuracy
+
+
+# -- a rest stage with a window of its own (features.rest_window) ----------------------------------
+
+
+@lru_cache(maxsize=1)
+def rest_window_model():
+    engine = parse_config({"engine": {"features": {"train_stride": 8, "window": 320, "rest_window": 160}}},
+                          {}).engine
+    return fit_model([rest_recording()], engine, {"dataset": "synthetic-test"})
+
+
+def test_rest_window_stage_streams_its_estimator_on_its_own_branch(tmp_path):
+    from daemon.core.engine import batch_covariances, make_tangent
+
+    res = rest_window_model()
+    m = res.model
+    assert m.engine.branches == (((5.0, 15.0), 320), ((5.0, 15.0), 160)) and m.engine.stage_branches == ((0,), (1,))
+    d = m.n_channels * (m.n_channels + 1) // 2
+    data = rest_recording(n_trials=4, seed=5).data
+    eng = StreamEngine(m, FS)
+    outs = [eng.process(data[a : a + 16]) for a in range(0, len(data), 16)]
+    p = np.concatenate([o.proba for o in outs])
+    p_rest = np.concatenate([o.p_rest for o in outs])
+    covs, idx = batch_covariances(data, FS, m.engine)
+    x, _ = features(covs, "tangent", make_tangent(m))
+    assert x.shape[1] == 2 * d
+    np.testing.assert_allclose(p[idx], res.trained.estimator.predict_proba(x[:, :d]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(p_rest[idx], res.rest.estimator.predict_proba(x[:, d:])[:, 1], rtol=0, atol=1e-9)
+    # the 1 s branch is its own: the covariance of the newest 160 samples, not the 320 of the left/right one
+    one = parse_config({"engine": {"features": {"window": 160}}}, {}).engine
+    c1, i1 = batch_covariances(data, FS, one)
+    common, a, b = np.intersect1d(idx, i1, return_indices=True)
+    np.testing.assert_allclose(covs[a, 1], c1[b], rtol=1e-10, atol=0)
+    # it round-trips, and without a rest stage it is refused
+    save_model(m, tmp_path / "w.npz")
+    assert load_model(tmp_path / "w.npz").engine.features.rest_window == 160
+    with pytest.raises(ArtifactError, match="rest_window"):
+        save_model(with_id(type(m)(m.channels, m.engine, m.reference, m.classifier, m.params, m.provenance, "")),
+                   tmp_path / "n.npz")
+
+
+def test_rest_window_is_a_window_of_its_own_on_single_branch_features():
+    from daemon.config.engine import EngineConfig
+
+    with pytest.raises(ValueError, match="rest_window"):
+        EngineConfig(features={"window": 320, "rest_window": 320})
+    with pytest.raises(ValueError, match="rest_window"):
+        EngineConfig(features={"rest_window": 160}, dsp={"rest_band": (8.0, 30.0)})
+    with pytest.raises(ValueError, match="rest_window"):
+        EngineConfig(features={"rest_window": 160, "ensemble": (160, 320)})
+    # older models (no rest_window) keep their metadata: the key is absent from the record
+    from daemon.core.model.artifact import _engine_record
+
+    assert "rest_window" not in _engine_record(EngineConfig())["features"]
+    assert _engine_record(EngineConfig(features={"rest_window": 160}))["features"]["rest_window"] == 160

@@ -69,6 +69,11 @@ class FeatureConfig(Section):
     train_stride: int = Field(
         8, ge=1, le=1024, description="use every N-th window for training (neighbours are near duplicates)"
     )
+    rest_window: int | None = Field(
+        None, ge=16, le=16384,
+        description="covariance window of the rest stage's own branch in samples (models with a rest stage; "
+        "chosen by CV at training); null: the rest stage reads the left/right classifier's features",
+    )
 
 
     @property
@@ -154,22 +159,39 @@ class EngineConfig(Section):
     @property
     def branches(self) -> tuple[tuple[tuple[float, float], int], ...]:
         """(band, window) of each branch of the filter bank, bands outer: one branch unless
-        ``dsp.bank`` or ``features.ensemble`` is set."""
-        return tuple((b, w) for b in self.dsp.bands for w in self.features.windows)
+        ``dsp.bank`` or ``features.ensemble`` is set; ``features.rest_window`` adds the rest
+        stage's branch, the band at that window, last."""
+        own = tuple((b, w) for b in self.dsp.bands for w in self.features.windows)
+        rw = self.features.rest_window
+        return own if rw is None else (*own, (tuple(self.dsp.band), rw))
 
     @property
     def stage_branches(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """Indices in :attr:`branches` read by the left/right classifier and by the rest stage:
-        all branches for both, unless ``dsp.rest_band`` gives the rest stage branches of its own."""
+        all branches for both, unless ``dsp.rest_band`` or ``features.rest_window`` gives the rest
+        stage a branch of its own."""
         every = tuple(range(len(self.branches)))
+        if self.features.rest_window is not None:
+            return every[:-1], every[-1:]
         rest = self.dsp.rest_band
         if rest is None:
             return every, every
         own = tuple(i for i, (b, _) in enumerate(self.branches) if tuple(b) == tuple(rest))
         return tuple(i for i in every if i not in own), own
 
+    @property
+    def rest_has_own_branch(self) -> bool:
+        """Whether the rest stage reads a branch of its own (``dsp.rest_band`` or ``features.rest_window``)."""
+        return self.dsp.rest_band is not None or self.features.rest_window is not None
+
     @model_validator(mode="after")
     def _bank_ok(self) -> EngineConfig:
+        rw = self.features.rest_window
+        if rw is not None:
+            if self.dsp.rest_band is not None or self.dsp.bank or self.features.ensemble:
+                raise ValueError("features.rest_window needs single-branch left/right features and no dsp.rest_band")
+            if rw == self.features.window:
+                raise ValueError(f"rest_window {rw} is the left/right window already (use null)")
         if len(self.branches) > 1:
             if self.features.kind != "tangent":
                 raise ValueError("a filter bank or window ensemble needs tangent-space features")

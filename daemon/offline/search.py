@@ -354,8 +354,9 @@ def labelled_windows(recordings: Sequence, engine: EngineConfig, stride: int, sh
 
 
 def rest_window_s(engine: EngineConfig) -> float:
-    """The longest covariance window of ``engine`` in seconds: what :attr:`RestWindows.WHOLE` waits for."""
-    return max(engine.features.windows) / engine.dsp.sfreq
+    """The rest stage's longest covariance window in seconds: what :attr:`RestWindows.WHOLE` waits for."""
+    windows = [engine.branches[i][1] for i in engine.stage_branches[1]]
+    return max(windows) / engine.dsp.sfreq
 
 
 def rest_stage_labels(recordings: Sequence, w: Windows, shift: float, settle_s: float,
@@ -487,27 +488,64 @@ def policy_rank(c: PolicyCandidate, max_false_per_min: float) -> tuple:
     return (False, -c.false_per_min, c.directive_accuracy)
 
 
-def choose_rest_windows(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
-                        cue_offset_s: float = 0.0, prior: Prior | None = None,
-                        candidates: Sequence[RestWindows] = tuple(RestWindows)) -> tuple[DecisionSearch, dict]:
-    """:func:`search_decision` with the rest stage learning from each :class:`RestWindows`; the
-    one whose best policy ranks highest (:func:`policy_rank`) wins, ties to the first of
-    ``candidates`` (``labelled``: every labelled window, as before there was a choice).
+@dataclass(frozen=True)
+class RestStageCandidate:
+    """How a model's rest stage learns: from which windows (:class:`RestWindows`), on which features
+    (``rest_window`` samples: a covariance branch of its own at the left/right band; None: the
+    left/right classifier's features)."""
 
-    Only the rest stage differs between the candidates (the left/right stage and the reference
-    are the same), so the cued choice is the same; what is compared is the self-paced
-    operating point. Returns the winning search and, per candidate, its best CV point.
+    windows: RestWindows = RestWindows.LABELLED
+    rest_window: int | None = None
+
+    def engine(self, engine: EngineConfig) -> EngineConfig:
+        """``engine`` with this candidate's rest branch (``features.rest_window``)."""
+        return engine.model_copy(update={"features": engine.features.model_copy(
+            update={"rest_window": self.rest_window})})
+
+    def describe(self, sfreq: float) -> dict:
+        return {"windows": RestWindows(self.windows).value,
+                "rest_window_s": None if self.rest_window is None else self.rest_window / sfreq}
+
+
+def rest_stage_candidates(engine: EngineConfig) -> tuple[RestStageCandidate, ...]:
+    """The default candidates, simplest first: every labelled window, then whole windows, of the
+    left/right features; then whole windows of a branch one second shorter than the left/right
+    window (when that leaves at least 1 s), whose rest stage sees a movement's onset a second earlier."""
+    out = [RestStageCandidate(RestWindows.LABELLED), RestStageCandidate(RestWindows.WHOLE)]
+    second = int(round(engine.dsp.sfreq))
+    if len(engine.branches) == 1 and engine.dsp.rest_band is None and engine.features.window - second >= second:
+        out.append(RestStageCandidate(RestWindows.WHOLE, engine.features.window - second))
+    return tuple(out)
+
+
+def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
+                      cue_offset_s: float = 0.0, prior: Prior | None = None,
+                      candidates: Sequence[RestStageCandidate] | None = None,
+                      ) -> tuple[DecisionSearch, EngineConfig, list[dict]]:
+    """:func:`search_decision` for each way the rest stage may learn (:class:`RestStageCandidate`,
+    default :func:`rest_stage_candidates`); the one whose best policy ranks highest
+    (:func:`policy_rank`) wins, ties to the earlier (simpler) candidate.
+
+    Candidates of one rest branch share each fold's reference and left/right fit
+    (:func:`out_of_folds`). The left/right stage is the same for all of them, so the cued choice
+    is the same; what is compared is the self-paced operating point. Returns the winning search,
+    ``engine`` with its rest branch, and per candidate its best CV point.
     """
     grid = grid or PolicyGrid()
-    oofs = out_of_folds(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
-                        kinds=candidates)
-    found = [search_decision(recordings, engine, shift, grid, oof, cue_offset_s, prior, kind)
-             for kind, oof in oofs.items()]
-    best = max(found, key=lambda d: policy_rank(d.best, grid.max_false_per_min))
-    table = {d.rest_windows.value: {"cv_directive_accuracy": d.best.directive_accuracy,
-                                    "cv_false_directives_per_min": d.best.false_per_min,
-                                    "chosen": d is best} for d in found}
-    return best, table
+    candidates = tuple(candidates or rest_stage_candidates(engine))
+    found: dict[RestStageCandidate, DecisionSearch] = {}
+    for rw in dict.fromkeys(c.rest_window for c in candidates):
+        group = [c for c in candidates if c.rest_window == rw]
+        eng = group[0].engine(engine)
+        oofs = out_of_folds(recordings, eng, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
+                            kinds=[c.windows for c in group])
+        for c in group:
+            found[c] = search_decision(recordings, eng, shift, grid, oofs[RestWindows(c.windows)], cue_offset_s,
+                                       prior, c.windows)
+    best = max(candidates, key=lambda c: policy_rank(found[c].best, grid.max_false_per_min))
+    table = [{**c.describe(engine.dsp.sfreq), "cv_directive_accuracy": found[c].best.directive_accuracy,
+              "cv_false_directives_per_min": found[c].best.false_per_min, "chosen": c == best} for c in candidates]
+    return found[best], best.engine(engine), table
 
 
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,

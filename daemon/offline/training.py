@@ -135,8 +135,9 @@ def fit_windows(
     x, valid = features(ws.covs, engine.features.kind, tangent)
     if not valid.all():
         raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
-    if engine.dsp.rest_band is not None and not with_rest:
-        raise ValueError("dsp.rest_band needs rest windows (label 2) to train the rest stage on")
+    if engine.rest_has_own_branch and not with_rest:
+        raise ValueError("dsp.rest_band and features.rest_window need rest windows (label 2) to train the rest "
+                         "stage on")
     lr = ws.y < 2
     n, nb = ws.covs.shape[-1], len(engine.branches)
     x_lr = stage_columns(x, branch_columns(n, engine.stage_branches[0], nb))
@@ -245,7 +246,7 @@ class SubjectTraining:
 def train_subject(
     recordings: Sequence, base: EngineConfig, space=None, provenance: dict | None = None, progress=None,
     rest: bool = True, policy_grid=None, cue_offset_s: float = 0.0, rest_bands: Sequence = (),
-    prior_sources: dict[str, Sequence] | None = None, rest_windows: Sequence | None = None,
+    prior_sources: dict[str, Sequence] | None = None, rest_stages: Sequence | None = None,
 ) -> SubjectTraining:
     """Grid search (grouped CV) then the final fit of the best candidate on all recordings.
 
@@ -269,9 +270,10 @@ def train_subject(
         Candidate bands of the rest stage's own branch (``dsp.rest_band``), chosen by
         :func:`daemon.offline.search.choose_rest_band` against the left/right features; empty
         (the default): the rest stage reads the left/right features.
-    rest_windows : sequence of daemon.offline.labelling.RestWindows, optional
-        Candidates for the windows the rest stage learns from, chosen with the decision levels
-        by :func:`daemon.offline.search.choose_rest_windows` (default: all of them).
+    rest_stages : sequence of daemon.offline.search.RestStageCandidate, optional
+        Candidates for the windows and features the rest stage learns from, chosen with the
+        decision levels by :func:`daemon.offline.search.choose_rest_stage` (default:
+        :func:`daemon.offline.search.rest_stage_candidates`).
     cue_offset_s : float
         Cued mode's cue relative to each left/right event (s): 0 when those markers are the
         cues, the go delay when go markers are (see :func:`daemon.offline.search.search_decision`).
@@ -288,7 +290,7 @@ def train_subject(
     from daemon.offline.regions import CHANNEL_SETS, select
     from daemon.offline.search import (
         choose_rest_band,
-        choose_rest_windows,
+        choose_rest_stage,
         compare_rest_structures,
         rest_window_s,
         search,
@@ -313,7 +315,7 @@ def train_subject(
     }
     with threadpool_limits(1):
         prior = None
-        candidates, chosen = rest_windows, RestWindows.LABELLED
+        chosen = RestWindows.LABELLED
         if prior_sources:
             prior, engine, prov["prior_cv"] = _choose_prior(recs, engine, shift, prior_sources, progress)
         if with_rest:
@@ -325,8 +327,8 @@ def train_subject(
                 engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
                 prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band),
                                         "candidates": rb.table()}
-            ds, rest_windows_cv = choose_rest_windows(recs, engine, shift, policy_grid, cue_offset_s, prior,
-                                                      candidates or tuple(RestWindows))
+            ds, engine, rest_stage_cv = choose_rest_stage(recs, engine, shift, policy_grid, cue_offset_s, prior,
+                                                          rest_stages)
             chosen = ds.rest_windows
             prov["labelling"]["rest_windows"] = chosen.value
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
@@ -335,7 +337,7 @@ def train_subject(
                                                 "cv_false_directives_per_min": ds.best.false_per_min},
                                        "curve": ds.curve(), "n_candidates": len(ds.candidates),
                                        "cue_span_s": list(ds.cue_span), "cue_rule": ds.cue_rule.value,
-                                       "cue_rules": ds.cue_rules, "rest_windows": rest_windows_cv,
+                                       "cue_rules": ds.cue_rules, "rest_stage": rest_stage_cv,
                                        "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
                                                      for k, v in ds.cue_spans.items()]}
             if progress:

@@ -59,7 +59,7 @@ def rest_targets(y: np.ndarray) -> np.ndarray:
 
 def rest_classifier(engine: EngineConfig) -> ClassifierConfig:
     """The rest stage's classifier settings: the left/right classifier's, with the RBF width
-    rescaled to its own features (``gamma: scale``) when it reads a band of its own."""
-    if engine.dsp.rest_band is None:
+    rescaled to its own features (``gamma: scale``) when it reads a branch of its own."""
+    if not engine.rest_has_own_branch:
         return engine.classifier
     return engine.classifier.model_copy(update={"gamma": "scale"})

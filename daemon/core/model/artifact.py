@@ -115,6 +115,8 @@ def _engine_record(engine: EngineConfig) -> dict[str, Any]:
     rec = engine.model_dump(mode="json")
     if rec["dsp"].get("rest_band") is None:  # absent when unset: older models' metadata and ids are unchanged
         rec["dsp"].pop("rest_band", None)
+    if rec["features"].get("rest_window") is None:  # likewise
+        rec["features"].pop("rest_window", None)
     return rec
 
 
@@ -290,8 +292,8 @@ def validate_model(model: Model) -> None:
     if np.min(np.linalg.eigvalsh(ref)[..., 0]) <= 0:
         raise ArtifactError("reference is not positive definite")
     own, rest_branches = model.engine.stage_branches
-    if model.rest is None and model.engine.dsp.rest_band is not None:
-        raise ArtifactError("dsp.rest_band is set but the model has no rest stage")
+    if model.rest is None and model.engine.rest_has_own_branch:
+        raise ArtifactError("dsp.rest_band or features.rest_window is set but the model has no rest stage")
     _validate_classifier(model.classifier, model.params, n, len(own), "")
     if model.rest is not None:
         _validate_classifier(model.rest.classifier, model.rest.params, n, len(rest_branches), "rest stage: ")
