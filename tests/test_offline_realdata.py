@@ -32,14 +32,20 @@ HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.e
 # under, so a regression fails, and S003's and S004's fail without the prior.
 SAMPLE_FLOOR = {1: 0.63, 2: 0.65, 3: 0.60, 4: 0.75}
 # The default model has a rest stage and the evidence policy (issue 12): false directives per
-# minute of clean rest, measured 0.0 / 1.9 / 0.0 / 1.9 (docs/offline.md; 1.8 / 1.9 / 0.0 / 1.9 before the
-# rest stage could learn from whole windows only); 1.8 / 1.9 / 0.0 / 7.6
+# minute of clean rest, measured 1.8 / 1.9 / 0.0 / 1.9 (docs/offline.md); 1.8 / 1.9 / 0.0 / 7.6
 # without the prior, and today's binary models (`--no-rest`, study policy) make 21.8 / 15.2 /
 # 7.3 / 24.8: a rest stage that stops working fails, and so does S004 without the prior. (The
 # per-trial majority `decision_accuracy` of the per-sample labels is printed, not asserted:
 # under the evidence policy the label stays `none` between commits, so it no longer measures
 # the directives; `directive_accuracy` does.)
 FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 5.0}
+# Self-paced directive accuracy (first directive in the cue span names the cued side, over the 15
+# trials), measured 0.67 / 0.67 / 0.00 / 0.80 with the rest stage chosen by CV (for S001-S003 a
+# branch of its own one second shorter than the left/right window, on whole windows). With the
+# rest stage on every labelled window of the left/right features (the choice before) it was
+# 0.47 / 0.00 / 0.00 / 0.80, and on whole windows of those features 0.20 / 0.27 / 0.00 / 0.80:
+# both fail S001's or S002's floor. S003 makes no self-paced directive (no floor).
+DIRECTIVE_FLOOR = {1: 0.5, 2: 0.5, 4: 0.65}
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
@@ -140,3 +146,5 @@ def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     assert summary["mode"] == "self-paced" and summary["policy"] == "evidence"
     assert summary["sample_accuracy"] > SAMPLE_FLOOR[subject]
     assert summary["false_directives_per_min"] <= FALSE_CEILING[subject]
+    if subject in DIRECTIVE_FLOOR:
+        assert summary["directive_accuracy"] >= DIRECTIVE_FLOOR[subject]
