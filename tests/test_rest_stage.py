@@ -386,3 +386,23 @@ def test_rest_window_is_a_window_of_its_own_on_single_branch_features():
 
     assert "rest_window" not in _engine_record(EngineConfig())["features"]
     assert _engine_record(EngineConfig(features={"rest_window": 160}))["features"]["rest_window"] == 160
+
+
+def test_a_rest_branch_added_to_a_one_branch_fit_equals_the_two_branch_fit():
+    from daemon.offline.training import WindowSet, fit_windows, windows_of, with_rest_branch
+
+    wide = rest_window_model()
+    e2 = wide.model.engine
+    e1 = e2.model_copy(update={"features": e2.features.model_copy(update={"rest_window": None})})
+    ws = windows_of([rest_recording()], e2)
+    one = fit_windows(WindowSet(ws.covs[:, 0], ws.y, ws.groups), CHANNELS, e1)
+    got = with_rest_branch(one, ws.covs, ws.y, e2).model
+    want = fit_windows(ws, CHANNELS, e2).model
+    assert got.engine == want.engine
+    np.testing.assert_array_equal(got.reference, want.reference)
+    for a, b in ((got.params, want.params), (got.rest.params, want.rest.params)):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    with pytest.raises(ValueError, match="rest branch"):
+        with_rest_branch(one, ws.covs, ws.y, e1)

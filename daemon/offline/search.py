@@ -392,21 +392,29 @@ def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds:
     predicts every window of the held-out block, labelled or not, so the policy runs on a
     realistic stream.
     """
-    kind = RestWindows(rest_windows)
-    return out_of_folds(recordings, engine, shift, folds, stride, settle_s, train_stride, prior, (kind,))[kind]
+    c = RestStageCandidate(RestWindows(rest_windows))
+    return out_of_folds(recordings, engine, shift, folds, stride, settle_s, train_stride, prior, (c,))[c]
 
 
 def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
                  settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None,
-                 kinds: Sequence[RestWindows] = tuple(RestWindows)) -> dict[RestWindows, OutOfFold]:
-    """:func:`out_of_fold` for each of ``kinds`` of rest-stage windows at once: per fold the
-    reference and the left/right stage are fitted once, the rest stage once per kind."""
+                 candidates: Sequence[RestStageCandidate] = (),
+                 ) -> dict[RestStageCandidate, OutOfFold]:
+    """:func:`out_of_fold` for several ways of fitting the rest stage at once (``candidates``; at
+    most one rest branch among them). Per fold the reference and the left/right stage are fitted
+    once; each candidate refits only the rest stage, on its windows and, with a ``rest_window``,
+    on that branch (:func:`daemon.offline.training.with_rest_branch`)."""
     from daemon.core.engine import make_tangent, model_evaluator
-    from daemon.offline.training import WindowSet, fit_windows, with_rest_labels
+    from daemon.offline.training import WindowSet, fit_windows, with_rest_branch, with_rest_labels
 
-    w, y, g = labelled_windows(recordings, engine, stride, shift, settle_s)
-    kinds = [RestWindows(k) for k in kinds]
-    yr = {k: rest_stage_labels(recordings, w, shift, settle_s, k, engine) for k in kinds}
+    candidates = list(dict.fromkeys(candidates)) or [RestStageCandidate()]
+    branches = {c.rest_window for c in candidates} - {None}
+    if len(branches) > 1:
+        raise ValueError("out_of_folds takes candidates of at most one rest branch")
+    wide = RestStageCandidate(rest_window=next(iter(branches))).engine(engine) if branches else engine
+    w, y, g = labelled_windows(recordings, wide, stride, shift, settle_s)
+    own = w.covs[:, 0] if branches else w.covs  # the left/right features' covariances
+    yr = {c: rest_stage_labels(recordings, w, shift, settle_s, c.windows, c.engine(engine)) for c in candidates}
     blocks = trial_blocks(g, folds)
     # Unlabelled windows belong to the block of the labelled window before them (after: at the start).
     lab_idx = np.flatnonzero(blocks >= 0)
@@ -414,29 +422,31 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
     fold_of = np.where(blocks >= 0, blocks, blocks[lab_idx[pos]])
     fs = engine.dsp.sfreq / stride
     every = max(1, train_stride // stride)
-    segments: dict[RestWindows, list] = {k: [] for k in kinds}
+    segments: dict[RestStageCandidate, list] = {c: [] for c in candidates}
     channels = list(recordings[0].channels)
     for b in range(folds):
         tr = np.flatnonzero((fold_of != b) & (y >= 0))[::every]
         if not {0, 1, 2} <= set(np.unique(y[tr]).tolist()):
             continue
         te = np.flatnonzero(fold_of == b)
-        first = None
-        for k in kinds:
-            labels = None if yr[k] is None else yr[k][tr]
-            if first is None:
-                res = first = fit_windows(WindowSet(w.covs[tr], y[tr], g[tr], labels), channels, engine, prior=prior)
+        first = fit_windows(WindowSet(own[tr], y[tr], g[tr], None if yr[candidates[0]] is None
+                                      else yr[candidates[0]][tr]), channels, engine, prior=prior)
+        for c in candidates:
+            labels = y[tr] if yr[c] is None else yr[c][tr]
+            if c.rest_window is not None:
+                res = with_rest_branch(first, w.covs[tr], labels, c.engine(engine))
                 x, valid = features(w.covs[te], "tangent", make_tangent(res.model))
             else:
-                res = with_rest_labels(first, y[tr] if labels is None else labels)
+                res = first if c == candidates[0] else with_rest_labels(first, labels)
+                x, valid = features(own[te], "tangent", make_tangent(res.model))
             p = np.full((len(te), 3), np.nan)
             p[valid] = model_evaluator(res.model).predict_proba(x[valid])
             # Contiguous runs of held-out windows of one recording.
             cut = np.flatnonzero((np.diff(te) != 1) | (np.diff(w.recording[te]) != 0)) + 1
             for seg in np.split(np.arange(len(te)), cut):
                 i = te[seg]
-                segments[k].append((int(w.recording[i[0]]), w.sample[i], p[seg]))
-    return {k: OutOfFold(segments[k], fs) for k in kinds}
+                segments[c].append((int(w.recording[i[0]]), w.sample[i], p[seg]))
+    return {c: OutOfFold(segments[c], fs) for c in candidates}
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
@@ -534,14 +544,12 @@ def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, 
     grid = grid or PolicyGrid()
     candidates = tuple(candidates or rest_stage_candidates(engine))
     found: dict[RestStageCandidate, DecisionSearch] = {}
-    for rw in dict.fromkeys(c.rest_window for c in candidates):
-        group = [c for c in candidates if c.rest_window == rw]
-        eng = group[0].engine(engine)
-        oofs = out_of_folds(recordings, eng, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
-                            kinds=[c.windows for c in group])
-        for c in group:
-            found[c] = search_decision(recordings, eng, shift, grid, oofs[RestWindows(c.windows)], cue_offset_s,
-                                       prior, c.windows)
+    for rw in dict.fromkeys(c.rest_window for c in candidates if c.rest_window is not None) or [None]:
+        group = [c for c in candidates if c.rest_window in (None, rw)]
+        oofs = out_of_folds(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
+                            candidates=[c for c in group if c not in found])
+        for c, oof in oofs.items():
+            found[c] = search_decision(recordings, c.engine(engine), shift, grid, oof, cue_offset_s, prior, c.windows)
     best = max(candidates, key=lambda c: policy_rank(found[c].best, grid.max_false_per_min))
     table = [{**c.describe(engine.dsp.sfreq), "cv_directive_accuracy": found[c].best.directive_accuracy,
               "cv_false_directives_per_min": found[c].best.false_per_min, "chosen": c == best} for c in candidates]

@@ -185,6 +185,26 @@ def with_rest_labels(result: TrainResult, y_rest: np.ndarray) -> TrainResult:
     return TrainResult(model, result.trained, WindowSet(ws.covs, ws.y, ws.groups, y_rest), rest, result.features)
 
 
+def with_rest_branch(result: TrainResult, covs: np.ndarray, y_rest: np.ndarray, engine: EngineConfig) -> TrainResult:
+    """``result`` (a one-branch fit) with a rest stage on a branch of its own (``features.rest_window``
+    of ``engine``): ``covs`` are the same windows' (K, 2, n, n) stacks, whose first branch holds
+    the covariances ``result`` was fitted on. The reference of that branch and the left/right
+    stage are kept; the rest branch gets its own reference and the rest stage is fitted on it."""
+    m = result.model
+    if engine.stage_branches != ((0,), (1,)) or covs.shape[1] != 2:
+        raise ValueError("with_rest_branch needs a one-branch fit and an engine with a rest branch")
+    reference = np.stack([m.reference, training_reference(covs[:, 1])])
+    x1, valid = features(covs[:, 1], engine.features.kind, TangentSpace(reference[1]))
+    if not valid.all():
+        raise ValueError(f"{int((~valid).sum())} training windows are not positive definite")
+    x = np.hstack([result.features, x1])
+    rest = fit_rest_stage(x, y_rest, result.windows.groups, engine, covs.shape[-1])
+    model = with_id(Model(m.channels, engine, reference, m.classifier, m.params, m.provenance,
+                          rest=RestStage(engine.classifier.kind, rest.params)))
+    ws = result.windows
+    return TrainResult(model, result.trained, WindowSet(covs, ws.y, ws.groups, y_rest), rest, x)
+
+
 def fit_model(
     items: Sequence[LabelledData], engine: EngineConfig, provenance: dict | None = None, prior: Prior | None = None
 ) -> TrainResult:
