@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from pyriemann.estimation import Covariances
 from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
-from pyriemann.utils.base import invsqrtm
+from pyriemann.geometry.base import invsqrtm
 from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's daemon package
