@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 from pyriemann.estimation import Covariances
-from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
 from pyriemann.geometry.base import invsqrtm
+from pyriemann.tangentspace import TangentSpace as PyriemannTangentSpace
 from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's daemon package
