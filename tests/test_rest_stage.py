@@ -137,14 +137,14 @@ def rest_band_model():
     return fit_model([rest_recording(rest_hz=REST_HZ)], engine, {"dataset": "synthetic-test"})
 
 
-def test_rest_band_stages_stream_their_estimators_on_their_own_branches():
+def assert_stages_stream_their_estimators(res, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stream ``data`` through the live engine of a two-branch rest model: p(left/right) and
+    p(rest) equal the fitted estimators' on their own branches' columns to 1e-9. Returns the
+    batch covariances and their sample indices."""
     from daemon.core.engine import batch_covariances, make_tangent
 
-    res = rest_band_model()
     m = res.model
-    assert m.engine.branches == (((5.0, 15.0), 320), (REST_BAND, 320)) and m.engine.stage_branches == ((0,), (1,))
     d = m.n_channels * (m.n_channels + 1) // 2
-    data = rest_recording(n_trials=4, seed=5, rest_hz=REST_HZ).data
     eng = StreamEngine(m, FS)
     outs = [eng.process(data[a : a + 16]) for a in range(0, len(data), 16)]
     p = np.concatenate([o.proba for o in outs])
@@ -154,6 +154,17 @@ def test_rest_band_stages_stream_their_estimators_on_their_own_branches():
     assert x.shape[1] == 2 * d
     np.testing.assert_allclose(p[idx], res.trained.estimator.predict_proba(x[:, :d]), rtol=0, atol=1e-9)
     np.testing.assert_allclose(p_rest[idx], res.rest.estimator.predict_proba(x[:, d:])[:, 1], rtol=0, atol=1e-9)
+    return covs, idx
+
+
+def test_rest_band_stages_stream_their_estimators_on_their_own_branches():
+    from daemon.core.engine import make_tangent
+
+    res = rest_band_model()
+    m = res.model
+    assert m.engine.branches == (((5.0, 15.0), 320), (REST_BAND, 320)) and m.engine.stage_branches == ((0,), (1,))
+    d = m.n_channels * (m.n_channels + 1) // 2
+    assert_stages_stream_their_estimators(res, rest_recording(n_trials=4, seed=5, rest_hz=REST_HZ).data)
     # Only the rest band sees the rest rhythm: the stage learned it there.
     xs, _ = features(res.windows.covs, "tangent", make_tangent(m))
     pr = res.rest.estimator.predict_proba(xs[:, d:])[:, 1]
@@ -343,22 +354,13 @@ def rest_window_model():
 
 
 def test_rest_window_stage_streams_its_estimator_on_its_own_branch(tmp_path):
-    from daemon.core.engine import batch_covariances, make_tangent
+    from daemon.core.engine import batch_covariances
 
     res = rest_window_model()
     m = res.model
     assert m.engine.branches == (((5.0, 15.0), 320), ((5.0, 15.0), 160)) and m.engine.stage_branches == ((0,), (1,))
-    d = m.n_channels * (m.n_channels + 1) // 2
     data = rest_recording(n_trials=4, seed=5).data
-    eng = StreamEngine(m, FS)
-    outs = [eng.process(data[a : a + 16]) for a in range(0, len(data), 16)]
-    p = np.concatenate([o.proba for o in outs])
-    p_rest = np.concatenate([o.p_rest for o in outs])
-    covs, idx = batch_covariances(data, FS, m.engine)
-    x, _ = features(covs, "tangent", make_tangent(m))
-    assert x.shape[1] == 2 * d
-    np.testing.assert_allclose(p[idx], res.trained.estimator.predict_proba(x[:, :d]), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(p_rest[idx], res.rest.estimator.predict_proba(x[:, d:])[:, 1], rtol=0, atol=1e-9)
+    covs, idx = assert_stages_stream_their_estimators(res, data)
     # the 1 s branch is its own: the covariance of the newest 160 samples, not the 320 of the left/right one
     one = parse_config({"engine": {"features": {"window": 160}}}, {}).engine
     c1, i1 = batch_covariances(data, FS, one)
