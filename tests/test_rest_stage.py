@@ -408,3 +408,24 @@ def test_a_rest_branch_added_to_a_one_branch_fit_equals_the_two_branch_fit():
             np.testing.assert_array_equal(a[k], b[k])
     with pytest.raises(ValueError, match="rest branch"):
         with_rest_branch(one, ws.covs, ws.y, e1)
+
+
+def test_a_rest_stage_candidate_without_windows_to_learn_from_is_skipped():
+    from daemon.datasets import Recording
+    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.training import train_subject
+
+    recs = []
+    for seed in (1, 2):
+        x, events = rest_events(n_trials=8, seed=seed)
+        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
+    # 3 s windows and 3 s trials: no window lies wholly inside a trial; a 2 s branch's do
+    space = SearchSpace(channel_sets=("all",), windows=(480,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
+                        gammas=(1.0,), study_point=False)
+    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    m = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid).result.model
+    table = m.provenance["decision_search"]["rest_stage"]
+    assert [(c["windows"], c["rest_window_s"]) for c in table] == [("labelled", None), ("whole", None), ("whole", 2.0)]
+    assert "skipped" in table[1] and not table[1]["chosen"]
+    assert "skipped" not in table[0] and "skipped" not in table[2]
+    assert sum(c["chosen"] for c in table) == 1

@@ -403,7 +403,11 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
     """:func:`out_of_fold` for several ways of fitting the rest stage at once (``candidates``; at
     most one rest branch among them). Per fold the reference and the left/right stage are fitted
     once; each candidate refits only the rest stage, on its windows and, with a ``rest_window``,
-    on that branch (:func:`daemon.offline.training.with_rest_branch`)."""
+    on that branch (:func:`daemon.offline.training.with_rest_branch`).
+
+    A candidate whose windows leave a fold without rest or intention windows to learn from (whole
+    windows longer than the trials or rests, say) cannot be cross-validated: it is left out of
+    the result."""
     from daemon.core.engine import make_tangent, model_evaluator
     from daemon.offline.training import WindowSet, fit_windows, with_rest_branch, with_rest_labels
 
@@ -429,15 +433,18 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
         if not {0, 1, 2} <= set(np.unique(y[tr]).tolist()):
             continue
         te = np.flatnonzero(fold_of == b)
-        first = fit_windows(WindowSet(own[tr], y[tr], g[tr], None if yr[candidates[0]] is None
-                                      else yr[candidates[0]][tr]), channels, engine, prior=prior)
+        first = fit_windows(WindowSet(own[tr], y[tr], g[tr]), channels, engine, prior=prior)
         for c in candidates:
             labels = y[tr] if yr[c] is None else yr[c][tr]
+            if not ((labels == 2).any() and ((labels == 0) | (labels == 1)).any()):
+                segments.pop(c, None)
+            if c not in segments:
+                continue
             if c.rest_window is not None:
                 res = with_rest_branch(first, w.covs[tr], labels, c.engine(engine))
                 x, valid = features(w.covs[te], "tangent", make_tangent(res.model))
             else:
-                res = first if c == candidates[0] else with_rest_labels(first, labels)
+                res = first if yr[c] is None else with_rest_labels(first, labels)
                 x, valid = features(own[te], "tangent", make_tangent(res.model))
             p = np.full((len(te), 3), np.nan)
             p[valid] = model_evaluator(res.model).predict_proba(x[valid])
@@ -446,7 +453,7 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
             for seg in np.split(np.arange(len(te)), cut):
                 i = te[seg]
                 segments[c].append((int(w.recording[i[0]]), w.sample[i], p[seg]))
-    return {c: OutOfFold(segments[c], fs) for c in candidates}
+    return {c: OutOfFold(segments[c], fs) for c in candidates if c in segments}
 
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
@@ -550,9 +557,13 @@ def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, 
                             candidates=[c for c in group if c not in found])
         for c, oof in oofs.items():
             found[c] = search_decision(recordings, c.engine(engine), shift, grid, oof, cue_offset_s, prior, c.windows)
-    best = max(candidates, key=lambda c: policy_rank(found[c].best, grid.max_false_per_min))
-    table = [{**c.describe(engine.dsp.sfreq), "cv_directive_accuracy": found[c].best.directive_accuracy,
-              "cv_false_directives_per_min": found[c].best.false_per_min, "chosen": c == best} for c in candidates]
+    if not found:
+        raise ValueError("no way of fitting the rest stage leaves rest and intention windows in every fold")
+    best = max(found, key=lambda c: policy_rank(found[c].best, grid.max_false_per_min))
+    table = [{**c.describe(engine.dsp.sfreq), "chosen": c == best,
+              **({"cv_directive_accuracy": found[c].best.directive_accuracy,
+                  "cv_false_directives_per_min": found[c].best.false_per_min} if c in found
+                 else {"skipped": "a fold has no rest or no intention windows of this kind"})} for c in candidates]
     return found[best], best.engine(engine), table
 
 
