@@ -215,21 +215,14 @@ def test_choose_rest_band_takes_the_band_that_carries_rest():
 
 
 def test_train_subject_gives_the_rest_stage_the_band_cv_chooses():
-    from daemon.datasets import Recording
-    from daemon.offline.search import PolicyGrid, SearchSpace
     from daemon.offline.training import train_subject
 
-    recs = []
-    for seed in (1, 2):
-        x, events = rest_events(n_trials=8, seed=seed, rest_hz=REST_HZ, mimic=True)
-        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
-    space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
-                        gammas=(1.0,), study_point=False)
-    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    recs = calibration_runs(mimic=True, rest_hz=REST_HZ)
+    space, grid = small_search()
     m = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid, rest_bands=(REST_BAND,)).result.model
     assert m.engine.dsp.rest_band == REST_BAND and m.provenance["rest_band_cv"]["chosen"] == list(REST_BAND)
     assert m.engine.stage_branches == ((0,), (1,))
-    # without candidates (the default) the rest stage reads the left/right features
+    # without candidates (the default) the rest stage gets no band of its own
     m0 = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid).result.model
     assert m0.engine.dsp.rest_band is None and "rest_band_cv" not in m0.provenance
 
@@ -293,10 +286,29 @@ def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
         fit_windows(WindowSet(ws.covs, ws.y, ws.groups, np.where(ws.y == 2, -1, ws.y)), CHANNELS, engine)
 
 
-def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
+def calibration_runs(mimic: bool = False, rest_hz: float = 11.0) -> list:
+    """Two synthetic calibration runs (:func:`rest_events`, seeds 1 and 2) as Recordings."""
     from daemon.datasets import Recording
+
+    recs = []
+    for seed in (1, 2):
+        x, events = rest_events(n_trials=8, seed=seed, rest_hz=rest_hz, mimic=mimic)
+        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
+    return recs
+
+
+def small_search(window: int = 320) -> tuple:
+    """A one-point search space at ``window`` and a one-point policy grid, for train_subject."""
+    from daemon.offline.search import PolicyGrid, SearchSpace
+
+    space = SearchSpace(channel_sets=("all",), windows=(window,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
+                        gammas=(1.0,), study_point=False)
+    return space, PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+
+
+def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
     from daemon.offline.labelling import RestWindows
-    from daemon.offline.search import PolicyGrid, RestStageCandidate, SearchSpace
+    from daemon.offline.search import RestStageCandidate
     from daemon.offline.training import (
         calibration_blocks,
         fit_model,
@@ -304,13 +316,8 @@ def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
         train_subject,
     )
 
-    recs = []
-    for seed in (1, 2):
-        x, events = rest_events(n_trials=8, seed=seed)
-        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
-    space = SearchSpace(channel_sets=("all",), windows=(320,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
-                        gammas=(1.0,), study_point=False)
-    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
+    recs = calibration_runs()
+    space, grid = small_search()
     base = parse_config({}, {}).engine
     every = train_subject(recs, base, space, policy_grid=grid).result.model
     table = every.provenance["decision_search"]["rest_stage"]
@@ -411,19 +418,11 @@ def test_a_rest_branch_added_to_a_one_branch_fit_equals_the_two_branch_fit():
 
 
 def test_a_rest_stage_candidate_without_windows_to_learn_from_is_skipped():
-    from daemon.datasets import Recording
-    from daemon.offline.search import PolicyGrid, SearchSpace
     from daemon.offline.training import train_subject
 
-    recs = []
-    for seed in (1, 2):
-        x, events = rest_events(n_trials=8, seed=seed)
-        recs.append(Recording(x, FS, list(CHANNELS), events, "S000", f"synthetic:{seed}"))
     # 3 s windows and 3 s trials: no window lies wholly inside a trial; a 2 s branch's do
-    space = SearchSpace(channel_sets=("all",), windows=(480,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
-                        gammas=(1.0,), study_point=False)
-    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), folds=3, stride=8)
-    m = train_subject(recs, parse_config({}, {}).engine, space, policy_grid=grid).result.model
+    space, grid = small_search(480)
+    m = train_subject(calibration_runs(), parse_config({}, {}).engine, space, policy_grid=grid).result.model
     table = m.provenance["decision_search"]["rest_stage"]
     assert [(c["windows"], c["rest_window_s"]) for c in table] == [("labelled", None), ("whole", None), ("whole", 2.0)]
     assert "skipped" in table[1] and not table[1]["chosen"]
