@@ -111,7 +111,8 @@ def cue_labels(
     return labels, trials
 
 
-def whole_window_labels(labels: np.ndarray, events: Sequence, sfreq: float, window_s: float) -> np.ndarray:
+def whole_window_labels(labels: np.ndarray, events: Sequence, sfreq: float, window_s: float,
+                        at: np.ndarray | None = None) -> np.ndarray:
     """``labels`` where the window of ``window_s`` ending at a sample lies after its state's onset.
 
     A window is labelled by its newest sample, so one ending less than a window after a cue
@@ -121,8 +122,12 @@ def whole_window_labels(labels: np.ndarray, events: Sequence, sfreq: float, wind
     label from a window before its onset (a span that starts early) to a window after it, and
     a rest event's rest label in the window after its onset. The rest-vs-intention stage learns
     from what remains (:attr:`RestWindows.WHOLE`); the left/right stage keeps ``labels``.
+
+    ``at``: the sample of each entry of ``labels`` (default: ``labels`` is per sample), so the
+    labels of windows ending at those samples can be given instead.
     """
     out = labels.copy()
+    at = np.arange(len(out)) if at is None else np.asarray(at)
     w = int(round(window_s * sfreq))
     for ev in events:
         if ev.label in CLASSES:
@@ -131,9 +136,8 @@ def whole_window_labels(labels: np.ndarray, events: Sequence, sfreq: float, wind
             code = REST
         else:
             continue
-        a, b = max(0, ev.onset - (w if code != REST else 0)), min(len(out), ev.onset + w)
-        seg = out[a:b]
-        seg[seg == code] = NONE
+        a = ev.onset - (w if code != REST else 0)
+        out[(at >= a) & (at < ev.onset + w) & (out == code)] = NONE
     return out
 
 

@@ -324,7 +324,6 @@ class DecisionSearch:
     cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy (cue_rule)
     cue_rule: CueRule = CueRule.MEAN_LOG_ODDS  # cued mode's rule, chosen with the span
     cue_rules: dict[str, float] = field(default_factory=dict)  # rule -> CV accuracy at its best span
-    rest_windows: RestWindows = RestWindows.LABELLED  # what the out-of-fold rest stages learnt from
 
     def curve(self) -> list[dict]:
         """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
@@ -359,16 +358,16 @@ def rest_window_s(engine: EngineConfig) -> float:
     return max(windows) / engine.dsp.sfreq
 
 
-def rest_stage_labels(recordings: Sequence, w: Windows, shift: float, settle_s: float,
-                      rest_windows: RestWindows, engine: EngineConfig) -> np.ndarray | None:
-    """The rest stage's label of each window of :func:`labelled_windows` (None: its ``y``)."""
+def rest_stage_labels(recordings: Sequence, w: Windows, y: np.ndarray, rest_windows: RestWindows,
+                      engine: EngineConfig) -> np.ndarray | None:
+    """The rest stage's label of each window of :func:`labelled_windows`, from their labels ``y``
+    (None: ``y`` itself)."""
     if RestWindows(rest_windows) is RestWindows.LABELLED:
         return None
-    out = np.full(len(w.sample), -1, dtype=np.int64)
+    out = y.copy()
     for k, rec in enumerate(recordings):
-        lab, _ = cue_labels(rec.n_samples, rec.events, rec.sfreq, -shift, shift, settle_s)
         m = w.recording == k
-        out[m] = whole_window_labels(lab, rec.events, rec.sfreq, rest_window_s(engine))[w.sample[m]]
+        out[m] = whole_window_labels(y[m], rec.events, rec.sfreq, rest_window_s(engine), at=w.sample[m])
     return out
 
 
@@ -382,17 +381,16 @@ class OutOfFold:
 
 
 def out_of_fold(recordings: Sequence, engine: EngineConfig, shift: float, folds: int = 4, stride: int = 4,
-                settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None,
-                rest_windows: RestWindows = RestWindows.LABELLED) -> OutOfFold:
+                settle_s: float = 2.0, train_stride: int = 8, prior: Prior | None = None) -> OutOfFold:
     """Two-stage probabilities of held-out blocks of consecutive trials and rest periods.
 
     Each fold fits the model (:func:`daemon.offline.training.fit_windows`, both stages, with the
-    cross-subject ``prior`` if the final fit has one, the rest stage on ``rest_windows``) on the
-    other blocks' labelled windows (every ``train_stride``-th sample, as the final fit) and
-    predicts every window of the held-out block, labelled or not, so the policy runs on a
-    realistic stream.
+    cross-subject ``prior`` if the final fit has one) on the other blocks' labelled windows
+    (every ``train_stride``-th sample, as the final fit) and predicts every window of the
+    held-out block, labelled or not, so the policy runs on a realistic stream. Other ways of
+    fitting the rest stage: :func:`out_of_folds`.
     """
-    c = RestStageCandidate(RestWindows(rest_windows))
+    c = RestStageCandidate()
     return out_of_folds(recordings, engine, shift, folds, stride, settle_s, train_stride, prior, (c,))[c]
 
 
@@ -409,7 +407,13 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
     windows longer than the trials or rests, say) cannot be cross-validated: it is left out of
     the result."""
     from daemon.core.engine import make_tangent, model_evaluator
-    from daemon.offline.training import WindowSet, fit_windows, with_rest_branch, with_rest_labels
+    from daemon.offline.training import (
+        WindowSet,
+        can_fit_rest_stage,
+        fit_windows,
+        with_rest_branch,
+        with_rest_labels,
+    )
 
     candidates = list(dict.fromkeys(candidates)) or [RestStageCandidate()]
     branches = {c.rest_window for c in candidates} - {None}
@@ -418,7 +422,7 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
     wide = RestStageCandidate(rest_window=next(iter(branches))).engine(engine) if branches else engine
     w, y, g = labelled_windows(recordings, wide, stride, shift, settle_s)
     own = w.covs[:, 0] if branches else w.covs  # the left/right features' covariances
-    yr = {c: rest_stage_labels(recordings, w, shift, settle_s, c.windows, c.engine(engine)) for c in candidates}
+    yr = {c: rest_stage_labels(recordings, w, y, c.windows, c.engine(engine)) for c in candidates}
     blocks = trial_blocks(g, folds)
     # Unlabelled windows belong to the block of the labelled window before them (after: at the start).
     lab_idx = np.flatnonzero(blocks >= 0)
@@ -435,10 +439,11 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
         te = np.flatnonzero(fold_of == b)
         first = fit_windows(WindowSet(own[tr], y[tr], g[tr]), channels, engine, prior=prior)
         for c in candidates:
-            labels = y[tr] if yr[c] is None else yr[c][tr]
-            if not ((labels == 2).any() and ((labels == 0) | (labels == 1)).any()):
-                segments.pop(c, None)
             if c not in segments:
+                continue
+            labels = y[tr] if yr[c] is None else yr[c][tr]
+            if not can_fit_rest_stage(labels):
+                del segments[c]
                 continue
             if c.rest_window is not None:
                 res = with_rest_branch(first, w.covs[tr], labels, c.engine(engine))
@@ -458,7 +463,7 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
 
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
                     oof: OutOfFold | None = None, cue_offset_s: float = 0.0,
-                    prior: Prior | None = None, rest_windows: RestWindows = RestWindows.LABELLED) -> DecisionSearch:
+                    prior: Prior | None = None) -> DecisionSearch:
     """Choose the evidence policy's levels by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
@@ -470,8 +475,7 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     from daemon.offline.outcomes import clean_rest_of, trials_of
 
     grid = grid or PolicyGrid()
-    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
-                             rest_windows=rest_windows)
+    oof = oof or out_of_fold(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior)
     segs = []
     for k, samples, p in oof.segments:
         rec = recordings[k]
@@ -492,8 +496,7 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     spans = {span: v for (r, span), v in cued.items() if r is cue_rule}
     best = max(out, key=lambda c: policy_rank(c, grid.max_false_per_min))
     return DecisionSearch(best, out, cue_span, spans, cue_rule,
-                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules},
-                          RestWindows(rest_windows))
+                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules})
 
 
 def policy_rank(c: PolicyCandidate, max_false_per_min: float) -> tuple:
@@ -538,7 +541,7 @@ def rest_stage_candidates(engine: EngineConfig) -> tuple[RestStageCandidate, ...
 def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
                       cue_offset_s: float = 0.0, prior: Prior | None = None,
                       candidates: Sequence[RestStageCandidate] | None = None,
-                      ) -> tuple[DecisionSearch, EngineConfig, list[dict]]:
+                      ) -> tuple[DecisionSearch, RestStageCandidate, list[dict]]:
     """:func:`search_decision` for each way the rest stage may learn (:class:`RestStageCandidate`,
     default :func:`rest_stage_candidates`); the one whose best policy ranks highest
     (:func:`policy_rank`) wins, ties to the earlier (simpler) candidate.
@@ -546,7 +549,7 @@ def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, 
     Candidates of one rest branch share each fold's reference and left/right fit
     (:func:`out_of_folds`). The left/right stage is the same for all of them, so the cued choice
     is the same; what is compared is the self-paced operating point. Returns the winning search,
-    ``engine`` with its rest branch, and per candidate its best CV point.
+    the winning candidate, and per candidate its best CV point.
     """
     grid = grid or PolicyGrid()
     candidates = tuple(candidates or rest_stage_candidates(engine))
@@ -556,7 +559,7 @@ def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, 
         oofs = out_of_folds(recordings, engine, shift, grid.folds, grid.stride, grid.settle_s, prior=prior,
                             candidates=[c for c in group if c not in found])
         for c, oof in oofs.items():
-            found[c] = search_decision(recordings, c.engine(engine), shift, grid, oof, cue_offset_s, prior, c.windows)
+            found[c] = search_decision(recordings, c.engine(engine), shift, grid, oof, cue_offset_s, prior)
     if not found:
         raise ValueError("no way of fitting the rest stage leaves rest and intention windows in every fold")
     best = max(found, key=lambda c: policy_rank(found[c].best, grid.max_false_per_min))
@@ -564,7 +567,7 @@ def choose_rest_stage(recordings: Sequence, engine: EngineConfig, shift: float, 
               **({"cv_directive_accuracy": found[c].best.directive_accuracy,
                   "cv_false_directives_per_min": found[c].best.false_per_min} if c in found
                  else {"skipped": "a fold has no rest or no intention windows of this kind"})} for c in candidates]
-    return found[best], best.engine(engine), table
+    return found[best], best, table
 
 
 def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: float, tau: float, dwell: float,

@@ -30,6 +30,7 @@ from daemon.core.engine import batch_covariances, features
 from daemon.core.features import TangentSpace
 from daemon.core.features.filterbank import TangentBank, branch_columns
 from daemon.core.model import Model, RestStage, with_id
+from daemon.offline.labelling import LEFT, REST, RIGHT
 
 if TYPE_CHECKING:  # a type only: prior.py imports this module
     from daemon.offline.prior import Prior
@@ -169,11 +170,16 @@ def fit_rest_stage(x: np.ndarray, y_rest: np.ndarray, groups: np.ndarray, engine
                    n_channels: int) -> Trained:
     """The rest-vs-intention stage, fitted on the feature vectors ``x`` of the windows ``y_rest``
     labels (0/1 intention, 2 rest, -1 not learnt from), on its own branches' columns."""
-    m = y_rest >= 0
-    if not ((y_rest[m] == 2).any() and (y_rest[m] < 2).any()):
+    if not can_fit_rest_stage(y_rest):
         raise ValueError("the rest stage needs rest and intention windows to learn from")
+    m = y_rest >= 0
     cols = branch_columns(n_channels, engine.stage_branches[1], len(engine.branches))
     return fit_classifier(rest_classifier(engine), stage_columns(x, cols)[m], rest_targets(y_rest[m]), groups[m])
+
+
+def can_fit_rest_stage(y_rest: np.ndarray) -> bool:
+    """Whether the labels ``y_rest`` (-1: not learnt from) hold rest and intention windows."""
+    return bool((y_rest == REST).any() and ((y_rest == LEFT) | (y_rest == RIGHT)).any())
 
 
 def with_rest_labels(result: TrainResult, y_rest: np.ndarray) -> TrainResult:
@@ -335,7 +341,7 @@ def train_subject(
     }
     with threadpool_limits(1):
         prior = None
-        chosen = RestWindows.LABELLED
+        whole = None  # the rest stage's whole-window length, when it learns from whole windows only
         if prior_sources:
             prior, engine, prov["prior_cv"] = _choose_prior(recs, engine, shift, prior_sources, progress)
         if with_rest:
@@ -347,10 +353,11 @@ def train_subject(
                 engine = engine.model_copy(update={"dsp": engine.dsp.model_copy(update={"rest_band": rb.band})})
                 prov["rest_band_cv"] = {"chosen": None if rb.band is None else list(rb.band),
                                         "candidates": rb.table()}
-            ds, engine, rest_stage_cv = choose_rest_stage(recs, engine, shift, policy_grid, cue_offset_s, prior,
+            ds, chosen, rest_stage_cv = choose_rest_stage(recs, engine, shift, policy_grid, cue_offset_s, prior,
                                                           rest_stages)
-            chosen = ds.rest_windows
-            prov["labelling"]["rest_windows"] = chosen.value
+            engine = chosen.engine(engine)
+            whole = rest_window_s(engine) if chosen.windows is RestWindows.WHOLE else None
+            prov["labelling"]["rest_windows"] = RestWindows(chosen.windows).value
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
                 update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
@@ -362,7 +369,6 @@ def train_subject(
                                                      for k, v in ds.cue_spans.items()]}
             if progress:
                 progress("decision levels (out-of-fold)", 1, 1)
-        whole = rest_window_s(engine) if chosen is RestWindows.WHOLE else None
         items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle, whole)) for r in recs]
         result = fit_model(items, engine, prov, prior)
     return SubjectTraining(result, found, time.perf_counter() - t0)
