@@ -128,3 +128,44 @@ def test_mocap_through_the_recorder_gives_movement_events(endpoint: str, tmp_pat
         a, b = true_bounds(onset, dur, 0.2 * peak * 0.995)
         assert abs((e.onset + 160) / FS - a) <= 0.02
         assert abs((e.onset + e.duration) / FS - b) <= 0.02
+
+
+def test_chunks_and_markers_before_the_description_are_kept(endpoint: str, tmp_path: Path) -> None:
+    """A source's first chunks can reach the recorder before its description (the reply to the
+    recorder's query may be the late one): they are held and written once it comes, from row 0."""
+    from daemon.offline.recorder import Recorder
+    from daemon.wire import Marker, encode_chunk
+    from daemon.wire.keys import eeg_key, info_key, markers_key
+
+    src = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
+    rec_session = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
+    recorder = Recorder(rec_session, "intentd", "early", tmp_path / "early")
+    try:
+        info = make_stream_info("early", CHANNELS, FS, dtype="float32", source="test")
+        eeg_pub = src.declare_publisher(eeg_key("intentd", "early"))
+        deadline = time.monotonic() + 20
+        while not eeg_pub.matching_status.matching:
+            assert time.monotonic() < deadline, "recorder never subscribed"
+            time.sleep(0.01)
+        eeg = np.random.default_rng(1).standard_normal((320, len(CHANNELS))).astype(np.float32)
+        for k in range(0, len(eeg), 32):  # no description anywhere yet: no publisher, no queryable
+            eeg_pub.put(encode_chunk(eeg[k : k + 32], 1000 + k, 10.0 + k / FS, info.desc_id, "float32"))
+            if k == 64:
+                src.put(markers_key("intentd", "early"), Marker(label="left", t=10.4, seq=1000 + 64).encode())
+        deadline = time.monotonic() + 20
+        while recorder.rejected + recorder.held < len(eeg) // 32 + 1:
+            assert time.monotonic() < deadline, "the early messages did not arrive"
+            time.sleep(0.01)
+        assert recorder.samples == 0 and recorder.rejected == 0
+        src.put(info_key("intentd", "early"), info.encode())
+        while recorder.samples < len(eeg):
+            assert time.monotonic() < deadline, "the held chunks were not written"
+            time.sleep(0.01)
+    finally:
+        recorder.close()
+        rec_session.close()
+        src.close()
+    assert recorder.rejected == 0
+    rec = load_recording(tmp_path / "early")
+    np.testing.assert_array_equal(rec.data, eeg.astype(np.float64))
+    assert [(e.label, e.onset) for e in rec.events] == [("left", 64)]

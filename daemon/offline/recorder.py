@@ -27,6 +27,7 @@ import os
 import queue
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,10 @@ from daemon.wire import Marker, StreamInfo, WireError, decode_chunk, decode_json
 from daemon.wire.keys import eeg_key, info_key, markers_key, mocap_key
 
 FORMAT = "intentd.rec.v1"
+#: EEG chunks and markers held while the stream's description is unknown (a source's first
+#: chunks can arrive before the reply to the recorder's query); beyond it the oldest are dropped
+#: and counted in ``rejected``.
+HOLD_MAX = 4096
 
 
 class Recorder:
@@ -57,6 +62,7 @@ class Recorder:
         self.rejected = 0
         self.error: str | None = None  # why writing stopped (e.g. disk full); None while healthy
         self._base: int | None = None  # stream seq of row 0 (the first chunk recorded)
+        self._held: deque[tuple[str, bytes]] = deque()  # eeg / markers awaiting the description
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._files: dict[str, object] = {}
@@ -98,6 +104,9 @@ class Recorder:
             tmp.write_text(json.dumps(meta))
             tmp.replace(self.out / "meta.json")
             self.info = info
+            held, self._held = self._held, deque()
+            for kind, payload in held:  # in arrival order, as if the description had come first
+                self._handle(kind, payload)
         elif info.desc_id != self.info.desc_id:
             self._file("info.jsonl").write(payload + b"\n")
             if info.channels != self.info.channels:
@@ -105,10 +114,24 @@ class Recorder:
             else:
                 self.info = info
 
+    @property
+    def held(self) -> int:
+        """Messages held until the stream's description arrives."""
+        return len(self._held)
+
+    def _hold(self, kind: str, payload: bytes) -> None:
+        """Keep a message until the description arrives, asking the source for it again now and
+        then (its reply may be what is late)."""
+        if len(self._held) % 64 == 0:
+            self._session.get(info_key(self._prefix, self.stream), self._reply)
+        if len(self._held) == HOLD_MAX:
+            self._held.popleft()
+            self.rejected += 1
+        self._held.append((kind, payload))
+
     def _on_eeg(self, payload: bytes) -> None:
         if self.info is None:
-            self._session.get(info_key(self._prefix, self.stream), self._reply)
-            self.rejected += 1
+            self._hold("eeg", payload)
             return
         chunk = decode_chunk(payload)
         if chunk.n_channels != len(self.info.channels) or chunk.desc_id != self.info.desc_id:
@@ -132,6 +155,9 @@ class Recorder:
         self._file("eeg_t0.f64").write(np.array([pos, chunk.t0], "<f8").tobytes())
 
     def _on_marker(self, payload: bytes) -> None:
+        if self.info is None:  # its seq is relative to the first recorded chunk, still to come
+            self._hold("markers", payload)
+            return
         m = decode_json(payload, Marker)
         line = m.model_dump()
         if m.seq is not None:
@@ -145,9 +171,16 @@ class Recorder:
         self._file("mocap.jsonl").write(json.dumps(
             {"seq": c.seq, "t0": c.t0, "n": c.n_samples, "n_channels": c.n_channels}).encode() + b"\n")
 
+    def _handle(self, kind: str, payload: bytes) -> None:
+        """Decode and write one message; a malformed one is counted in ``rejected``."""
+        handler = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
+                   "mocap": self._on_mocap}[kind]
+        try:
+            handler(payload)
+        except (WireError, ValueError):
+            self.rejected += 1
+
     def _run(self) -> None:
-        handlers = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
-                    "mocap": self._on_mocap}
         last_flush = time.monotonic()
         while True:
             try:
@@ -156,10 +189,7 @@ class Recorder:
                 kind = None
             try:
                 if kind is not None:
-                    try:
-                        handlers[kind](payload)
-                    except (WireError, ValueError):
-                        self.rejected += 1
+                    self._handle(kind, payload)
                 if time.monotonic() - last_flush >= self.flush_s or kind is None:
                     self.flush()
                     last_flush = time.monotonic()
@@ -187,6 +217,8 @@ class Recorder:
         self._subs = []
         self._stop.set()
         self._thread.join()
+        self.rejected += len(self._held)  # never described: nothing to write them into
+        self._held.clear()
         for f in self._files.values():
             try:
                 f.flush()
