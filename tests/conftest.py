@@ -75,8 +75,10 @@ def query_replies(session, key: str, timeout: float = 10.0) -> list[bytes]:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Tests marked ``background`` go last: they check commands that run in the background
-    while the others run (see :func:`pytest_collection_finish`)."""
-    items.sort(key=lambda item: item.get_closest_marker("background") is not None)
+    while the others run (see :func:`pytest_collection_finish`). Tests marked ``slow`` go first,
+    so that with two workers the longest start at once and the short ones fill in around them."""
+    items.sort(key=lambda item: (item.get_closest_marker("background") is not None,
+                                 item.get_closest_marker("slow") is None))
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
