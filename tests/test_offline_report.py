@@ -13,6 +13,7 @@ import pytest
 
 from daemon.apps.report_app import html_of, md_table
 from daemon.config import parse_config
+from daemon.core.model import load_model
 from daemon.datasets import Recording
 from daemon.offline import analyses
 from tests.tiny_model import lateralised_recording
@@ -108,6 +109,26 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     assert sum(q["chosen"] for q in prior) == 1
     assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
     assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
+    # ... and how its rest stage learns, chosen by CV: the three candidates, one chosen
+    stages = training["rest_stage"]
+    assert [(c["windows"], c["rest_window_s"]) for c in stages] == [("labelled", None), ("whole", None), ("whole", 1.0)]
+    assert sum(c["chosen"] for c in stages) == 1
+    # the report's figures are the saved model's, as `intentd evaluate` gives them (self-paced:
+    # there the live engine's directives, here the policy replayed over its probabilities)
+    model = out / training["model"]
+    assert load_model(model).model_id == training["model_id"]
+    ev = subprocess.run([sys.executable, "-m", "daemon", "evaluate", "--model", str(model), "--subject", "1", "--runs",
+                         "11", "--data-path", str(DATA), "--json"], capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    live = json.loads(ev.stdout)
+    sp = training["test"]["self-paced"]
+    assert (sp["directive_accuracy"], sp["false_directives_per_min"]) == (
+        live["directive_accuracy"], live["false_directives_per_min"])
+    assert training["test"]["sample_accuracy"] == live["cue_span"]["sample_accuracy"]
+    # the operating curve is that model's: at its own commit level it gives its self-paced outcome
+    point = next(q for q in curve if q["commit"] == training["decision"]["best"]["commit"])
+    assert (point["directive_accuracy"], point["false_directives_per_min"]) == (
+        sp["directive_accuracy"], sp["false_directives_per_min"])
 
 
 def test_baselines_learn_the_rhythm(split) -> None:

@@ -3,10 +3,11 @@
 Per subject: train runs (default 3, 7) vs test runs (default 11). Table I (window x band),
 Table II (features x derivative), Table III (classifiers), per-region subsets, baselines
 (TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of ``--select pipelines`` (nested block CV
-inside the training runs), what the default ``intentd train`` chooses (grid search, then the
-cross-subject prior by leave-one-run-out CV), each with its test accuracy for comparison only,
-and the probability of the true class around the cue (Fig. 4) from a model streamed through
-the daemon's per-stream code. Progress on stderr.
+inside the training runs), what the default ``intentd train`` chooses (its own training: grid
+search, cross-subject prior, rest stage, decision levels; the model saved beside the report),
+each with its test figures for comparison only, the probability of the true class around the
+cue (Fig. 4) from a model streamed through the daemon's per-stream code, and the shipped
+model's operating curve. Progress on stderr.
 """
 
 from __future__ import annotations
@@ -21,27 +22,18 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from daemon.config import load_config
-from daemon.datasets import load_eegmmidb
+from daemon.core.decision import Mode
+from daemon.core.model import Model, save_model
+from daemon.datasets import concatenate, load_eegmmidb
 from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
-from daemon.offline.evaluation import stream_full_speed
+from daemon.offline.evaluation import score, stream_full_speed, stream_run
 from daemon.offline.inputs import data_path_of, eprint, parse_runs, progress_bar
-from daemon.offline.labelling import REST_SETTLE_S
-from daemon.offline.prior import (
-    PRIOR_STRIDE,
-    choose_prior,
-    eegmmidb_sources,
-    prior_scores,
-    prior_vectors,
-)
+from daemon.offline.outcomes import OutcomeMode, recording_outcomes
+from daemon.offline.prior import eegmmidb_sources, prior_scores, prior_vectors
 from daemon.offline.regions import CHANNEL_SETS, REGIONS, select
-from daemon.offline.search import SearchSpace, search
-from daemon.offline.training import (
-    calibration_blocks,
-    fit_model,
-    labelled_from_cues,
-    refuse_own_recordings,
-)
+from daemon.offline.search import SearchSpace
+from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
 
 
 def _stride(text: str) -> int:
@@ -194,32 +186,64 @@ QUICK_SPACE = SearchSpace(channel_sets=("sensorimotor",), windows=(320,), bands=
                           shifts=(0.0, 0.5), gammas=(0.3, 1.0), study_point=False)
 
 
-def training_table(subject: int, train, test, base, args, bar) -> dict:
-    """What ``intentd train`` chooses by default: the grid search (grouped CV), then the
-    cross-subject prior by leave-one-run-out CV on ``train`` only, at ``intentd train``'s
-    strides (or ``--stride`` when larger). Each prior candidate is also fitted on all of
-    ``train`` and scored on each test run's cue-span windows (reported, never used to choose)."""
+def training_table(subject: int, train, test, base, args, bar, out_dir: Path) -> dict:
+    """What the default ``intentd train`` chooses, read from its own training's provenance:
+    the grid search's best setting (grouped CV), the cross-subject prior's candidates
+    (leave-one-run-out CV), the rest stage's candidates and the cued span and rule (CV inside
+    ``train``). The model is written to ``out_dir/S<subject>.npz``. For comparison only, never
+    to choose: each prior candidate fitted on all of ``train`` and scored on each test run's
+    cue-span windows, and the model's outcomes on the test runs through the live path."""
     space = QUICK_SPACE if args.quick else SearchSpace()
-    stride = max(args.stride, space.stride)
-    found = search(train, base, replace(space, stride=stride), progress=lambda w, d, t: bar(f"train grid {w}", d, t))
-    engine, shift = found.engine(base), found.best.shift
-    chans = CHANNEL_SETS[found.best.channels]
-    tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
-    out: dict = {"search": found.table()[0], "prior": []}
+    space = replace(space, stride=max(args.stride, space.stride))
     sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject)
-    if not sources or len(tr) < 2:
-        return out
-    refuse_own_recordings(tr, sources)
-    bar("train prior", 0, 1)
-    pv = prior_vectors(list(sources.values()), list(sources), engine, tr[0].channels, shift, max(args.stride, PRIOR_STRIDE))
-    choice = choose_prior(tr, engine, shift, pv, stride=stride)
-    held_out = prior_scores([*tr, *te], engine, shift, pv, [(range(len(tr)), len(tr) + j) for j in range(len(te))],
-                            stride=stride)
-    out["prior_subjects"] = list(sources)
-    out["prior"] = [{**row, "test_accuracy": float(np.mean(held_out[(row["weight"], row["C"])]))}
-                    for row in choice.table()]
-    bar("train prior", 1, 1)
+    st = train_subject(train, base, space, {"dataset": "eegmmidb", "subject": subject},
+                       lambda w, d, t: bar(f"train {w}", d, t), prior_sources=sources or None)
+    model, prov = st.result.model, st.result.model.provenance
+    name = f"S{subject:03d}"
+    out: dict = {"search": st.search.table()[0], "model": f"{name}.npz",
+                 "model_id": save_model(model, out_dir / f"{name}.npz"), "prior": []}
+    if "candidates" in prov.get("prior_cv", {}):
+        bar("prior on the test runs", 0, 1)
+        engine, shift = st.search.engine(base), st.search.best.shift
+        chans = CHANNEL_SETS[st.search.best.channels]
+        tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
+        pv = prior_vectors(list(sources.values()), list(sources), engine, tr[0].channels, shift)
+        held_out = prior_scores([*tr, *te], engine, shift, pv, [(range(len(tr)), len(tr) + j) for j in range(len(te))],
+                                stride=space.stride)
+        out["prior_subjects"] = list(sources)
+        out["prior"] = [{**row, "test_accuracy": float(np.mean(held_out[(row["weight"], row["C"])]))}
+                        for row in prov["prior_cv"]["candidates"]]
+        bar("prior on the test runs", 1, 1)
+    if "decision_search" in prov:
+        ds = prov["decision_search"]
+        out["rest_stage"] = ds["rest_stage"]
+        out["decision"] = {"best": ds["best"], "cue_span_s": ds["cue_span_s"], "cue_rule": ds["cue_rule"]}
+    rec = concatenate(test) if len(test) > 1 else test[0]
+    out["test"], streamed = shipped_outcomes(model, rec, bar)
+    if model.rest is not None:  # the operating curve (issue 12) of the same model and probabilities
+        out["operating"] = analyses.operating_curve(model, rec, streamed=streamed)
     return out
+
+
+def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple]:
+    """``intentd evaluate``'s figures of ``model`` on ``rec`` (sample accuracy on the cue span;
+    per mode, directive accuracy and false directives per minute of clean rest), and the
+    recording's live probabilities (:func:`analyses.stream_probabilities`). Cued, through
+    ``evaluate``'s own streaming; self-paced, the evidence policy replayed over those
+    probabilities at the model's levels (the live policy's commits, ``tests/test_directives.py``)."""
+    bar("test runs", 0, 2)
+    run = stream_run(model, rec, decision=model.engine.decision.model_copy(update={"mode": Mode.CUED}))
+    bar("test runs", 1, 2)
+    streamed = analyses.stream_probabilities(model, select(rec, list(model.channels)))
+    bar("test runs", 2, 2)
+    keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
+    cued = recording_outcomes(run.events(), rec, OutcomeMode.CUED)
+    out = {"sample_accuracy": score(run.samples, rec, (0.0, 0.0))["sample_accuracy"],
+           OutcomeMode.CUED.value: {k: cued[k] for k in keys}}
+    if model.rest is not None:
+        sp = analyses.replayed_outcomes(model, rec, streamed)
+        out[OutcomeMode.SELF_PACED.value] = {k: sp[k] for k in keys}
+    return out, streamed
 
 
 def training_markdown(results: list[dict]) -> str:
@@ -229,10 +253,29 @@ def training_markdown(results: list[dict]) -> str:
     prior_rows = [[f"S{r['subject']:03d}", "none" if q["weight"] is None else f"{q['weight']:g}", q["C"],
                    q["cv_accuracy"], q["test_accuracy"], "yes" if q["chosen"] else ""]
                   for r in results for q in r["training"]["prior"]]
+    rest_rows = [[f"S{r['subject']:03d}", c["windows"],
+                  "left/right features" if c["rest_window_s"] is None else f"own branch, {c['rest_window_s']:g} s",
+                  *(("skipped", "", "") if c.get("skipped") else
+                    (c["cv_directive_accuracy"], c["cv_false_directives_per_min"], "yes" if c["chosen"] else ""))]
+                 for r in results for c in r["training"].get("rest_stage", [])]
+    test_rows = []
+    for r in results:
+        t, d = r["training"]["test"], r["training"].get("decision")
+        test_rows.append([f"S{r['subject']:03d}", r["training"]["model"],
+                          "" if d is None else f"{d['cue_span_s'][0]:g}-{d['cue_span_s'][1]:g} s, {d['cue_rule']}",
+                          "" if d is None else d["best"]["commit"], t["sample_accuracy"],
+                          *((t["self-paced"]["directive_accuracy"], t["self-paced"]["false_directives_per_min"])
+                            if "self-paced" in t else ("", "")), t["cued"]["directive_accuracy"]])
     text = md_table(["subject", "channels", "window", "band", "label shift", "C", "gamma", "CV accuracy"], search_rows)
     if prior_rows:
         text += "\n\n" + md_table(["subject", "prior weight", "C", "leave-one-run-out CV accuracy",
                                      "test accuracy", "chosen"], prior_rows)
+    if rest_rows:
+        text += "\n\n" + md_table(["subject", "rest stage learns from", "features", "CV directive accuracy",
+                                     "CV false/min", "chosen"], rest_rows)
+    text += "\n\n" + md_table(["subject", "model", "cued span, rule", "commit", "test sample accuracy (cue span)",
+                                 "test self-paced directive accuracy", "test false/min", "test cued directive accuracy"],
+                                test_rows)
     return text
 
 
@@ -252,22 +295,18 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     res["baselines"] = evaluate_baselines(train, test, stride=k)
     bar("baselines", 1, 1)
     res["candidates"] = candidate_table(train, test, base, k, bar)
-    res["training"] = training_table(subject, train, test, base, args, bar)
+    res["training"] = training_table(subject, train, test, base, args, bar, Path(args.out))
     # Fig. 4: a model at the report's default setting, streamed like the daemon would.
     engine = analyses.engine_of(base, analyses.Setting())
     items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5)) for r in train]
-    model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
+    fig4_model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
     curves = []
     for rec in test:
-        samples, _ = stream_full_speed(model, rec)
+        samples, _ = stream_full_speed(fig4_model, rec)
         curves.append(analyses.probability_curve(samples.p_right, samples.seq, rec))
     res["curve"] = (curves[0][0], np.nanmean(np.array([c[1] for c in curves]), axis=0))
-    # Operating curve (issue 12): the same setting with a rest stage, the evidence policy's
-    # commit level swept on the first test run.
-    items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5, REST_SETTLE_S)) for r in train]
-    if any((it.labels == 2).any() for it in items):
-        rest_model = fit_model(items, engine, {"dataset": "eegmmidb", "subject": subject}).model
-        res["operating"] = analyses.operating_curve(rest_model, select(test[0], chans))
+    if "operating" in res["training"]:
+        res["operating"] = res["training"].pop("operating")
     return res
 
 
@@ -331,11 +370,15 @@ def run(args: argparse.Namespace) -> int:
         "The test-run accuracy is shown for comparison only: it takes no part in the choice.",
         candidate_markdown(results),
         "## What `intentd train` chooses (the default)",
-        "The grid search's best setting (grouped CV inside the training runs), then the cross-subject "
-        "prior: the other EEGMMIDB subjects under `--data-path` (at most 8), re-centred, pooled with this "
-        "subject's windows at the weight, or none, that leave-one-run-out CV inside the training runs "
-        "chooses. The test accuracy (cue-span windows of the test runs, each candidate fitted on all "
-        "training runs) is shown for comparison only: it takes no part in the choice.",
+        "`intentd train`'s own training on the training runs, as its provenance records it: the grid "
+        "search's best setting (grouped CV), the cross-subject prior (the other EEGMMIDB subjects under "
+        "`--data-path`, at most 8, re-centred, pooled with this subject's windows at the weight, or none, "
+        "that leave-one-run-out CV chooses), what the rest stage learns from and the decision levels "
+        "(out-of-fold directives), each by CV inside the training runs. The model is saved beside this "
+        "report (`S<subject>.npz`). The test figures (each prior candidate fitted on all training runs "
+        "and scored on the test runs' cue-span windows; the model streamed through the live path, "
+        "self-paced and cued, as `intentd evaluate` does) are shown for comparison only: they take no "
+        "part in any choice.",
         training_markdown(results),
         "## Fig. 4: probability of the true class around the cue",
         "Streamed through the daemon's per-stream code (StreamSession) at full speed.",
@@ -344,8 +387,9 @@ def run(args: argparse.Namespace) -> int:
     if operating:
         md += [
             "## Operating curve: directive accuracy vs false directives per minute",
-            "Self-paced directives of the evidence policy (two-stage model with a rest stage) on the first "
-            "test run, the commit level swept (rejection level 0.3 x commit); one point per level.",
+            "Self-paced directives of the evidence policy on the test runs, from the model the default "
+            "training ships (above), the commit level swept (rejection level 0.3 x commit, the model's "
+            "other levels); one point per level.",
             md_table(["subject", "commit", "directive accuracy", "false/min"],
                      [[name, q["commit"], q["directive_accuracy"], q["false_directives_per_min"]]
                       for name, pts in operating.items() for q in pts]),

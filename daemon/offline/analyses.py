@@ -191,25 +191,35 @@ def stream_probabilities(model, recording, chunk: int = 16) -> tuple[np.ndarray,
     return t, p, pr
 
 
-def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, reject_ratio: float = 0.3,
-                    chunk: int = 16) -> list[dict]:
-    """Self-paced directive accuracy and false directives per minute for each commit level.
-
-    The recording streams once through the live engine; the evidence policy (the live code,
-    the model's other levels) then replays its probabilities at each commit level, with the
-    rejection level at ``reject_ratio`` x commit (as the training's search).
-    """
+def replayed_outcomes(model, recording, streamed: tuple[np.ndarray, np.ndarray, np.ndarray],
+                      decision=None) -> dict:
+    """Self-paced outcomes of the evidence policy (the live code, ``decision``'s levels, default
+    the model's) replayed over ``streamed`` = :func:`stream_probabilities` of ``recording``."""
     from daemon.core.decision import EvidencePolicy, effective
     from daemon.offline.outcomes import Event, recording_outcomes
 
-    t, p, pr = stream_probabilities(model, recording, chunk)
+    t, p, pr = streamed
+    d = effective(decision or model.engine.decision)
+    pol = EvidencePolicy(model.engine.dsp.sfreq, d.tau_s, d.reject, d.commit, d.dwell_s, d.refractory_s, d.rest_gate)
+    return recording_outcomes([Event(float(t[i]), side) for i, side in pol.commits(p, pr)], recording)
+
+
+def operating_curve(model, recording, commits: Sequence[float] = COMMIT_LEVELS, reject_ratio: float = 0.3,
+                    chunk: int = 16, streamed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[dict]:
+    """Self-paced directive accuracy and false directives per minute for each commit level.
+
+    The recording streams once through the live engine (or ``streamed`` gives its
+    :func:`stream_probabilities`); the evidence policy (the live code, the model's other levels)
+    then replays its probabilities at each commit level, with the rejection level at
+    ``reject_ratio`` x commit (as the training's search).
+    """
+    from daemon.core.decision import effective
+
+    streamed = streamed or stream_probabilities(model, recording, chunk)
     d = effective(model.engine.decision)
     out = []
     for c in commits:
-        pol = EvidencePolicy(model.engine.dsp.sfreq, d.tau_s, reject_ratio * c, c, d.dwell_s, d.refractory_s,
-                             d.rest_gate)
-        events = [Event(float(t[i]), side) for i, side in pol.commits(p, pr)]
-        o = recording_outcomes(events, recording)
+        o = replayed_outcomes(model, recording, streamed, d.model_copy(update={"commit": c, "reject": reject_ratio * c}))
         out.append({"commit": float(c), "directive_accuracy": o["directive_accuracy"],
                     "false_directives_per_min": o["false_directives_per_min"]})
     return out
