@@ -3,9 +3,7 @@ full `intentd report` on real EEGMMIDB."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +11,6 @@ import pytest
 
 from daemon.apps.report_app import html_of, md_table
 from daemon.config import parse_config
-from daemon.core.model import load_model
 from daemon.datasets import Recording
 from daemon.offline import analyses
 from tests.tiny_model import lateralised_recording
@@ -76,59 +73,39 @@ def test_markdown_and_html() -> None:
     assert "<h1>T</h1>" in page and "<td>0.500</td>" in page and "<img src='p.png'>" in page
 
 
-@pytest.mark.slow
-@pytest.mark.realdata
-@pytest.mark.skipif(not (DATA / "MNE-eegbci-data/files/eegmmidb/1.0.0/S001/S001R11.edf").is_file(),
-                    reason="../shared/data absent")
-def test_report_on_real_data(tmp_path: Path) -> None:
-    out = tmp_path / "report"
-    proc = subprocess.run([sys.executable, "-m", "daemon", "report", "--subjects", "1", "--data-path",
-                           str(DATA), "--out", str(out), "--quick", "--stride", "48"], capture_output=True, text=True, timeout=3000)
-    assert proc.returncode == 0, proc.stderr
-    for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
-                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png",
-                 "operating_curve.png"):
-        assert (out / name).stat().st_size > 0
-    assert "\r" not in proc.stderr  # no progress bar in a pipe (tests/test_progress.py: on a TTY)
-    curve = json.loads((out / "report.json").read_text())["operating_curve"]["S001"]
-    assert len(curve) == 7 and all(0 <= q["directive_accuracy"] <= 1 for q in curve)
-    # a higher commit level never makes more false directives in this sweep's lowest vs highest level
-    assert curve[-1]["false_directives_per_min"] <= curve[0]["false_directives_per_min"]
-    rows = json.loads((out / "report.json").read_text())["candidates"]["S001"]
-    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
-    assert sum(r["chosen"] for r in rows) == 1
-    assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
-    md = (out / "report.md").read_text()
-    assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
-    # what the default `intentd train` chose: the prior's candidates, never the subject itself
-    training = json.loads((out / "report.json").read_text())["training"]["S001"]
-    assert training["search"]["channels"] == "sensorimotor" and training["search"]["window"] == 320
-    assert "S001" not in training["prior_subjects"] and len(training["prior_subjects"]) >= 1
-    prior = training["prior"]
-    assert [(q["weight"], q["C"]) for q in prior] == [(w, c) for w in (None, 1.0, 3.0) for c in (0.1, 1.0, 10.0)]
-    assert sum(q["chosen"] for q in prior) == 1
-    assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
-    assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
-    # ... and how its rest stage learns, chosen by CV: the three candidates, one chosen
-    stages = training["rest_stage"]
-    assert [(c["windows"], c["rest_window_s"]) for c in stages] == [("labelled", None), ("whole", None), ("whole", 1.0)]
-    assert sum(c["chosen"] for c in stages) == 1
-    # the report's figures are the saved model's, as `intentd evaluate` gives them (self-paced:
-    # there the live engine's directives, here the policy replayed over its probabilities)
-    model = out / training["model"]
-    assert load_model(model).model_id == training["model_id"]
-    ev = subprocess.run([sys.executable, "-m", "daemon", "evaluate", "--model", str(model), "--subject", "1", "--runs",
-                         "11", "--data-path", str(DATA), "--json"], capture_output=True, text=True, timeout=600)
-    assert ev.returncode == 0, ev.stderr
-    live = json.loads(ev.stdout)
-    sp = training["test"]["self-paced"]
-    assert (sp["directive_accuracy"], sp["false_directives_per_min"]) == (
-        live["directive_accuracy"], live["false_directives_per_min"])
-    assert training["test"]["sample_accuracy"] == live["cue_span"]["sample_accuracy"]
-    # the operating curve is that model's: at its own commit level it gives its self-paced outcome
-    point = next(q for q in curve if q["commit"] == training["decision"]["best"]["commit"])
-    assert (point["directive_accuracy"], point["false_directives_per_min"]) == (
-        sp["directive_accuracy"], sp["false_directives_per_min"])
+def test_training_table_gives_the_models_choices_and_its_live_figures(tmp_path: Path) -> None:
+    """The report's "what intentd train chooses" on a model trained as `intentd train` does: its
+    CV choices, and test figures equal to the live engine's through `intentd evaluate`'s own
+    streaming (self-paced, the report replays the policy; the real-data acceptance checks the same
+    against `intentd evaluate` itself: tests/test_offline_realdata.py)."""
+    from daemon.apps.report_app import training_table
+    from daemon.core.decision import Mode
+    from daemon.datasets import Recording
+    from daemon.offline.evaluation import score, stream_run
+    from daemon.offline.outcomes import OutcomeMode, recording_outcomes
+    from daemon.offline.training import train_subject
+    from tests.test_rest_stage import CHANNELS, FS, calibration_runs, rest_events, small_search
+
+    train = calibration_runs()
+    x, events = rest_events(n_trials=8, seed=3)
+    test = Recording(x, FS, list(CHANNELS), events, "S000", "synthetic:3")
+    space, grid = small_search()
+    model = train_subject(train, parse_config({}, {}).engine, space, policy_grid=grid).result.model
+    args = Namespace(stride=8, train_runs="1,2", data_path=str(tmp_path))
+    out = training_table(model, "m.npz", train, [test], args, lambda *a: None)
+    assert out["model_id"] == model.model_id and out["prior"] == []
+    assert [c["windows"] for c in out["rest_stage"]] == ["labelled", "whole", "whole"]
+    assert sum(c["chosen"] for c in out["rest_stage"]) == 1
+    keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
+    for mode, live in ((OutcomeMode.SELF_PACED, Mode.SELF_PACED), (OutcomeMode.CUED, Mode.CUED)):
+        run = stream_run(model, test, decision=model.engine.decision.model_copy(update={"mode": live}))
+        o = recording_outcomes(run.events(), test, mode)
+        assert [out["test"][mode.value][k] for k in keys] == [o[k] for k in keys], mode
+    assert out["test"]["sample_accuracy"] == score(run.samples, test, (0.0, 0.0))["sample_accuracy"]
+    assert out["test"]["self-paced"]["directive_accuracy"] > 0  # the synthetic intentions are found
+    # the operating curve is this model's: at its own commit level, its self-paced outcome
+    point = next(q for q in out["operating"] if q["commit"] == out["decision"]["best"]["commit"])
+    assert [point[k] for k in keys[:2]] == [out["test"]["self-paced"][k] for k in keys[:2]]
 
 
 def test_baselines_learn_the_rhythm(split) -> None:

@@ -3,8 +3,9 @@
 Per subject: train runs (default 3, 7) vs test runs (default 11). Table I (window x band),
 Table II (features x derivative), Table III (classifiers), per-region subsets, baselines
 (TS+SVM MOABB grid, CSP+LDA, MDM), the candidates of ``--select pipelines`` (nested block CV
-inside the training runs), what the default ``intentd train`` chooses (its own training: grid
-search, cross-subject prior, rest stage, decision levels; the model saved beside the report),
+inside the training runs), what the default ``intentd train`` chooses (grid search,
+cross-subject prior, rest stage, decision levels, from the provenance of the model it wrote to
+``--models DIR``, or of one trained here as it does and saved beside the report),
 each with its test figures for comparison only, the probability of the true class around the
 cue (Fig. 4) from a model streamed through the daemon's per-stream code, and the shipped
 model's operating curve. Progress on stderr.
@@ -23,12 +24,12 @@ from threadpoolctl import threadpool_limits
 
 from daemon.config import load_config
 from daemon.core.decision import Mode
-from daemon.core.model import Model, save_model
+from daemon.core.model import ArtifactError, Model, load_model, save_model
 from daemon.datasets import concatenate, load_eegmmidb
 from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.evaluation import score, stream_full_speed, stream_run
-from daemon.offline.inputs import data_path_of, eprint, parse_runs, progress_bar
+from daemon.offline.inputs import data_path_of, describe, eprint, parse_runs, progress_bar
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.prior import eegmmidb_sources, prior_scores, prior_vectors
 from daemon.offline.regions import CHANNEL_SETS, REGIONS, select
@@ -56,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--config", metavar="PATH", help="config.yaml (engine section)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--models", metavar="DIR",
+                        help="report on the models `intentd train` wrote there (S001.npz, ... trained on the "
+                             "training runs) instead of training them here")
 
 
 def _plot_setup():
@@ -186,31 +190,55 @@ QUICK_SPACE = SearchSpace(channel_sets=("sensorimotor",), windows=(320,), bands=
                           shifts=(0.0, 0.5), gammas=(0.3, 1.0), study_point=False)
 
 
-def training_table(subject: int, train, test, base, args, bar, out_dir: Path) -> dict:
-    """What the default ``intentd train`` chooses, read from its own training's provenance:
-    the grid search's best setting (grouped CV), the cross-subject prior's candidates
-    (leave-one-run-out CV), the rest stage's candidates and the cued span and rule (CV inside
-    ``train``). The model is written to ``out_dir/S<subject>.npz``. For comparison only, never
-    to choose: each prior candidate fitted on all of ``train`` and scored on each test run's
-    cue-span windows, and the model's outcomes on the test runs through the live path."""
+def shipped_model(subject: int, train, base, args, bar, out_dir: Path) -> tuple[Model, str]:
+    """The model the default ``intentd train`` gives for ``train``, and its file: ``--models
+    DIR``'s ``S<subject>.npz`` when given (it must have been trained on exactly ``train``), else
+    trained here (``train_subject`` with the prior of the other subjects under ``--data-path``;
+    ``--quick``: the small grid) and saved to ``out_dir/S<subject>.npz``."""
+    name, source = f"S{subject:03d}.npz", describe(train)
+    if args.models:
+        path = Path(args.models) / name
+        try:
+            model = load_model(path)
+        except (OSError, ArtifactError) as exc:
+            raise SystemExit(f"intentd: error: --models: {exc}") from None
+        if model.provenance.get("source") != source:
+            raise SystemExit(f"intentd: error: --models: {path} was trained on "
+                             f"{model.provenance.get('source')!r}, not on the training runs {source!r}")
+        return model, str(path)
     space = QUICK_SPACE if args.quick else SearchSpace()
     space = replace(space, stride=max(args.stride, space.stride))
     sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), exclude=subject)
-    st = train_subject(train, base, space, {"dataset": "eegmmidb", "subject": subject},
+    st = train_subject(train, base, space, {"dataset": "eegmmidb", "subject": f"S{subject:03d}", "source": source,
+                                            "runs": args.train_runs},
                        lambda w, d, t: bar(f"train {w}", d, t), prior_sources=sources or None)
-    model, prov = st.result.model, st.result.model.provenance
-    name = f"S{subject:03d}"
-    out: dict = {"search": st.search.table()[0], "model": f"{name}.npz",
-                 "model_id": save_model(model, out_dir / f"{name}.npz"), "prior": []}
+    save_model(st.result.model, out_dir / name)
+    return st.result.model, name
+
+
+def training_table(model: Model, model_file: str, train, test, args, bar) -> dict:
+    """What the default ``intentd train`` chose, from the model's provenance: the grid search's
+    best setting (grouped CV), the cross-subject prior's candidates (leave-one-run-out CV), the
+    rest stage's candidates and the decision levels and cued span and rule (CV inside ``train``).
+    For comparison only, never to choose: each prior candidate fitted on all of ``train`` and
+    scored on each test run's cue-span windows, and the model's outcomes on the test runs."""
+    prov = model.provenance
+    out: dict = {"search": prov["search"]["best"], "model": model_file, "model_id": model.model_id, "prior": []}
     if "candidates" in prov.get("prior_cv", {}):
         bar("prior on the test runs", 0, 1)
-        engine, shift = st.search.engine(base), st.search.best.shift
-        chans = CHANNEL_SETS[st.search.best.channels]
+        # the left/right features the prior was chosen on (the model's, without a rest branch)
+        e = model.engine
+        engine = e.model_copy(update={"features": e.features.model_copy(update={"rest_window": None}),
+                                      "dsp": e.dsp.model_copy(update={"rest_band": None})})
+        shift = float(prov["labelling"]["post_s"])
+        names = prov["prior_cv"]["subjects"]
+        sources = eegmmidb_sources(data_path_of(args), parse_runs(args.train_runs), subjects=[int(n[1:]) for n in names])
+        chans = list(model.channels)
         tr, te = [select(r, chans) for r in train], [select(r, chans) for r in test]
-        pv = prior_vectors(list(sources.values()), list(sources), engine, tr[0].channels, shift)
+        pv = prior_vectors(list(sources.values()), names, engine, chans, shift)
         held_out = prior_scores([*tr, *te], engine, shift, pv, [(range(len(tr)), len(tr) + j) for j in range(len(te))],
-                                stride=space.stride)
-        out["prior_subjects"] = list(sources)
+                                stride=max(args.stride, SearchSpace().stride))
+        out["prior_subjects"] = names
         out["prior"] = [{**row, "test_accuracy": float(np.mean(held_out[(row["weight"], row["C"])]))}
                         for row in prov["prior_cv"]["candidates"]]
         bar("prior on the test runs", 1, 1)
@@ -295,7 +323,8 @@ def subject_analyses(subject: int, args, base, windows, bands) -> dict:
     res["baselines"] = evaluate_baselines(train, test, stride=k)
     bar("baselines", 1, 1)
     res["candidates"] = candidate_table(train, test, base, k, bar)
-    res["training"] = training_table(subject, train, test, base, args, bar, Path(args.out))
+    model, model_file = shipped_model(subject, train, base, args, bar, Path(args.out))
+    res["training"] = training_table(model, model_file, train, test, args, bar)
     # Fig. 4: a model at the report's default setting, streamed like the daemon would.
     engine = analyses.engine_of(base, analyses.Setting())
     items = [calibration_blocks(labelled_from_cues(select(r, chans), -0.5, 0.5)) for r in train]
