@@ -115,3 +115,25 @@ def test_baselines_learn_the_rhythm(split) -> None:
     acc = evaluate_baselines(train, test)
     assert set(acc) == {"ts_svm_moabb", "csp_lda", "mdm"}
     assert all(v > 0.8 for v in acc.values()), acc
+
+
+def test_models_must_be_trained_on_the_reports_training_runs(tmp_path: Path) -> None:
+    import dataclasses
+
+    from daemon.apps.report_app import shipped_model
+    from daemon.core.model import save_model
+    from tests.tiny_model import tiny_model
+
+    train = [Recording(np.zeros((10, 1)), 160.0, ["C3"], [], "S001", f"eegmmidb:S001R0{r}") for r in (3, 7)]
+    args = Namespace(models=str(tmp_path))
+    with pytest.raises(SystemExit, match="--models: .*S001.npz"):  # absent
+        shipped_model(1, train, None, args, None, tmp_path)
+    m = tiny_model()
+    for source, ok in (("eegmmidb:S001R03+eegmmidb:S001R07", True), ("eegmmidb:S001R04+eegmmidb:S001R08", False)):
+        save_model(dataclasses.replace(m, provenance={**m.provenance, "source": source}), tmp_path / "S001.npz")
+        if ok:
+            model, path = shipped_model(1, train, None, args, None, tmp_path)
+            assert model.provenance["source"] == source and path == str(tmp_path / "S001.npz")
+        else:
+            with pytest.raises(SystemExit, match="trained on 'eegmmidb:S001R04"):
+                shipped_model(1, train, None, args, None, tmp_path)
