@@ -78,7 +78,8 @@ def test_abstentions_age_evidence_out():
 
 
 def test_batch_commits_equal_the_live_steps():
-    """The offline searches' batch replay commits where the live steps do, with the same state."""
+    """The offline searches' batch replay commits where the live steps do, with the same state,
+    in one call or several (each continues from the state the last left)."""
     rng = np.random.default_rng(3)
     n = 4000
     # Slow drifts of intention and rest with noise, and runs of abstentions.
@@ -87,9 +88,13 @@ def test_batch_commits_equal_the_live_steps():
     p = np.column_stack([1.0 - p_right, p_right])
     p[rng.random(n) < 0.02] = np.nan
     p[1200:1300] = np.nan
-    for commit, gate in ((0.4, 0.0), (0.8, 1.0), (1.5, np.inf)):
-        args = dict(tau_s=0.3, reject=0.5 * commit, commit=commit, dwell_s=0.1, refractory_s=1.0, rest_gate=gate)
-        live, batch = EvidencePolicy(FS, **args), EvidencePolicy(FS, **args)
+    state = ("e", "r", "n", "armed", "held", "rise", "last_commit", "ready")
+    levels = [(0.4, 0.5, 0.0, 0.1, 1.0), (0.8, 0.5, 1.0, 0.1, 1.0), (1.5, 0.5, np.inf, 0.1, 1.0),
+              (0.6, 1.0, np.inf, 0.0, 0.0), (0.6, 0.0, 0.5, 0.25, 3.0), (0.3, 0.3, np.inf, 0.0, 0.5)]
+    for commit, ratio, gate, dwell, refractory in levels:
+        args = dict(tau_s=0.3, reject=ratio * commit, commit=commit, dwell_s=dwell, refractory_s=refractory,
+                    rest_gate=gate)
+        live, batch, pieces = EvidencePolicy(FS, **args), EvidencePolicy(FS, **args), EvidencePolicy(FS, **args)
         stepped = []
         for k in range(n):
             ok = bool(np.isfinite(p[k, 0]))
@@ -98,7 +103,12 @@ def test_batch_commits_equal_the_live_steps():
                 stepped.append((k, d.side))
         assert len(stepped) >= 3  # the stream commits, so the comparison means something
         assert batch.commits(p, p_rest) == stepped
-        assert (batch.e, batch.r, batch.n, batch.armed, batch.held) == (live.e, live.r, live.n, live.armed, live.held)
+        assert [getattr(batch, k) for k in state] == [getattr(live, k) for k in state]
+        cuts = [0, 1, 517, 1250, 1251, 2900, n]
+        got = [(a + j, side) for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+               for j, side in pieces.commits(p[a:b], p_rest[a:b])]
+        assert got == stepped
+        assert [getattr(pieces, k) for k in state] == [getattr(live, k) for k in state]
 
 
 def test_cue_vocabulary():

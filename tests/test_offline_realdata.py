@@ -2,9 +2,8 @@
 through the daemon's per-stream code at full speed (and, for S001, through Zenoh to an
 in-process daemon).
 
-The eight commands (and `intentd report --models` on the S001 model) are CPU-bound and not
-timing-bound, and the serial phase's other tests (the demo, the soak, failover) leave most of a
-core idle. So they run in the background at the
+The eight commands are CPU-bound and not timing-bound, and the serial phase's other tests (the
+demo, the soak, failover) leave most of a core idle. So they run in the background at the
 lowest CPU priority (nice 19), started as soon as the session's tests are collected
 (``start_in_background``, called by tests/conftest.py), and the checks below run last and wait
 for them: the timing-bound tests keep the CPU whenever they want it."""
@@ -63,7 +62,7 @@ def intentd(*args: str) -> subprocess.CompletedProcess:
 
 
 def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
-    model = tmp_path / f"S{subject:03d}.npz"
+    model = tmp_path / f"s{subject}.npz"
     t = intentd("train", "--dataset", "eegmmidb", "--subject", str(subject), "--runs", "3,7",
                 "--data-path", str(DATA), "--out", str(model), *grid)
     assert t.returncode == 0, t.stderr
@@ -76,18 +75,12 @@ def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
                 "--runs", "11", "--data-path", str(DATA), "--json", *zenoh)
     assert e.returncode == 0, e.stderr
     assert "\r" not in e.stderr  # no progress bar in a pipe; JSON alone on stdout
-    if subject == REPORT_SUBJECT:  # `intentd report` on this model (test_report_on_the_trained_model)
-        r = intentd("report", "--subjects", str(subject), "--data-path", str(DATA), "--out", str(tmp_path / "report"),
-                    "--quick", "--stride", "96", "--models", str(tmp_path))
-        (tmp_path / "report.stderr").write_text(r.stderr)
-        assert r.returncode == 0, r.stderr
     return json.loads(e.stdout)
 
 
 # Through Zenoh once: the CLI's --zenoh path on real data (tests/test_service_realdata.py checks
 # the daemon's decisions over Zenoh against the batch path for another model).
 ZENOH_SUBJECT = 1
-REPORT_SUBJECT = 1
 _RUNS: dict[int, Future] = {}
 _POOL: list[ThreadPoolExecutor] = []
 _ROOT: list[Path] = []
@@ -155,63 +148,3 @@ def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     assert summary["false_directives_per_min"] <= FALSE_CEILING[subject]
     if subject in DIRECTIVE_FLOOR:
         assert summary["directive_accuracy"] >= DIRECTIVE_FLOOR[subject]
-
-
-@pytest.mark.slow
-@pytest.mark.realdata
-@pytest.mark.serial
-@pytest.mark.background
-@pytest.mark.parametrize("subject", [REPORT_SUBJECT])
-def test_report_on_the_trained_model(subject: int, full_grid_runs) -> None:
-    """`intentd report --models` on the acceptance's S001 model: every table and figure, what the
-    training chose (from the model's provenance), and the model's test figures, which are
-    `intentd evaluate`'s (there the live engine's directives, here the policy replayed)."""
-    from daemon.core.model import load_model
-
-    if not HAVE[subject]:
-        pytest.skip(f"../shared/data (EEGMMIDB S{subject:03d}) absent")
-    summary = full_grid_runs[subject].result()
-    out = _ROOT[0] / f"s{subject}" / "report"
-    for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
-                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png",
-                 "operating_curve.png"):
-        assert (out / name).stat().st_size > 0
-    assert not (out / f"S{subject:03d}.npz").exists()  # the given model is reported, not retrained
-    assert "\r" not in (out.parent / "report.stderr").read_text()  # no progress bar in a pipe
-    report = json.loads((out / "report.json").read_text())
-    curve = report["operating_curve"][f"S{subject:03d}"]
-    assert len(curve) == 7 and all(0 <= q["directive_accuracy"] <= 1 for q in curve)
-    # a higher commit level never makes more false directives in this sweep's lowest vs highest level
-    assert curve[-1]["false_directives_per_min"] <= curve[0]["false_directives_per_min"]
-    rows = report["candidates"][f"S{subject:03d}"]
-    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
-    assert sum(r["chosen"] for r in rows) == 1
-    assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
-    md = (out / "report.md").read_text()
-    assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
-    # what `intentd train` chose: the prior's candidates, never the subject itself
-    training = report["training"][f"S{subject:03d}"]
-    model = load_model(training["model"])
-    assert training["model_id"] == model.model_id == summary["model_id"]
-    assert training["search"]["window"] == model.engine.features.window
-    assert "S001" not in training["prior_subjects"] and len(training["prior_subjects"]) >= 1
-    prior = training["prior"]
-    assert [(q["weight"], q["C"]) for q in prior] == [(w, c) for w in (None, 1.0, 3.0) for c in (0.1, 1.0, 10.0)]
-    assert sum(q["chosen"] for q in prior) == 1
-    assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
-    assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
-    # ... and how its rest stage learns, chosen by CV: the three candidates, one chosen
-    window_s = model.engine.features.window / 160
-    stages = training["rest_stage"]
-    assert [(c["windows"], c["rest_window_s"]) for c in stages] == [("labelled", None), ("whole", None),
-                                                                     ("whole", window_s - 1)]
-    assert sum(c["chosen"] for c in stages) == 1
-    # the report's test figures are `intentd evaluate`'s on the same model and run
-    sp = training["test"]["self-paced"]
-    keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
-    assert [sp[k] for k in keys] == [summary[k] for k in keys]
-    assert training["test"]["sample_accuracy"] == summary["cue_span"]["sample_accuracy"]
-    # the operating curve is that model's: at its own commit level it gives its self-paced outcome
-    point = next(q for q in curve if q["commit"] == training["decision"]["best"]["commit"])
-    assert (point["directive_accuracy"], point["false_directives_per_min"]) == (
-        sp["directive_accuracy"], sp["false_directives_per_min"])

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 from daemon.core.decision.directive import Directive
 from daemon.core.decision.stage import DecisionOutput
@@ -125,17 +126,58 @@ class EvidencePolicy:
         """Feed a whole sequence; the (row, side) of every directive, as :meth:`step` would commit them.
 
         ``p`` holds rows [p_left, p_right] (NaN: an abstention), ``p_rest`` the rest probability
-        of each row. The log-odds are computed for all rows at once, then the same state machine
-        runs row by row: the offline searches replay the live policy at a fraction of the cost.
+        of each row. The same arithmetic as :meth:`_advance`, arranged for whole arrays: the two
+        evidences are first-order recursions (``lfilter`` adds the same products in the same
+        order, so they are equal to the last bit), the commit condition and its runs are array
+        operations, and only the rows where a commit is possible are visited one by one. The
+        offline searches replay the live policy with it; the state afterwards is the one
+        :meth:`step` would leave (``tests/test_directives.py``).
         """
         p = np.asarray(p, dtype=np.float64)
+        m = len(p)
+        if m == 0:
+            return []
         valid = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1])
         with np.errstate(invalid="ignore"):
             z = (logit(p[:, 1]) - logit(p[:, 0])) / 2.0
             lr = logit(p_rest)
         pr = np.where(valid, p_rest, 0.0)
+        a = self.a
+        # E <- a E + (1 - a)(1 - p_rest) z (valid), a E (abstention): y[k] = x[k] + a y[k-1].
+        e = lfilter([1.0], [1.0, -a], np.where(valid, (1.0 - a) * (1.0 - pr) * z, 0.0), zi=[a * self.e])[0]
+        r = lfilter([1.0], [1.0, -a], np.where(valid, (1.0 - a) * lr, 0.0), zi=[a * self.r])[0]
+        n = self.n + 1 + np.arange(m)
+        mag, side = np.abs(e), (e > 0).astype(np.int64)
+        below = mag < self.reject
+        ready = (mag >= self.commit) & (r <= self.rest_gate)
+        # held: the count at which the current run of the commit condition began
+        starts = ready & ~np.r_[self.held is not None, ready[:-1]]
+        held = np.where(starts, n, 0)
+        if ready[0] and not starts[0]:
+            held[0] = self.held
+        held = np.maximum.accumulate(held)
+        dwell = (n - held) / self.fs >= self.dwell_s
+        # side k re-arms where |E| < reject or the other side leads (rearms[k]: how many so far)
+        rearms = [np.cumsum(below | (side != k)) for k in (0, 1)]
+        last = [None, None]  # row of the last commit of each side in this call
         out = []
-        for j, (zj, prj, lrj, ok) in enumerate(zip(z.tolist(), pr.tolist(), lr.tolist(), valid.tolist(), strict=True)):
-            if self._advance(zj, prj, lrj, ok):
-                out.append((j, SIDES[self.side]))
+        for j in np.flatnonzero(valid & ready & dwell).tolist():
+            s = int(side[j])
+            armed = (self.armed[s] or rearms[s][j] > 0) if last[s] is None else rearms[s][j] > rearms[s][last[s]]
+            if armed and (int(n[j]) - self.last_commit) / self.fs >= self.refractory_s:
+                last[s] = j
+                self.last_commit = int(n[j])
+                out.append((j, SIDES[s]))
+        self.armed = [bool((self.armed[k] or rearms[k][-1] > 0) if last[k] is None
+                           else rearms[k][-1] > rearms[k][last[k]]) for k in (0, 1)]
+        low = np.flatnonzero(below)
+        if below[-1]:
+            self.rise = None
+        elif len(low):
+            self.rise = int(n[low[-1] + 1])
+        elif self.rise is None:
+            self.rise = int(n[0])
+        self.e, self.r, self.n = float(e[-1]), float(r[-1]), int(n[-1])
+        self.ready = bool(ready[-1])
+        self.held = int(held[-1]) if self.ready else None
         return out
