@@ -126,6 +126,10 @@ def space_of(args: argparse.Namespace) -> SearchSpace:
 
 def run(args: argparse.Namespace) -> int:
     engine = load_config(args.config).engine
+    try:  # before the training, so that a path that cannot be written does not waste it
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SystemExit(f"intentd: error: --out {args.out}: {exc.strerror or exc}") from None
     recordings = load_inputs(args)
     if args.labels == "mocap":
         args.shifts = "0"  # mocap spans already start 1 s before the movement
