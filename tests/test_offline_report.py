@@ -3,6 +3,9 @@ full `intentd report` on real EEGMMIDB."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from argparse import Namespace
 from pathlib import Path
 
@@ -78,7 +81,7 @@ def test_training_table_gives_the_models_choices_and_its_live_figures(tmp_path: 
     CV choices, and test figures equal to the live engine's through `intentd evaluate`'s own
     streaming (self-paced, the report replays the policy; the real-data acceptance checks the same
     against `intentd evaluate` itself: tests/test_offline_realdata.py)."""
-    from daemon.apps.report_app import training_table
+    from daemon.apps.report_app import operating_plot, training_table
     from daemon.core.decision import Mode
     from daemon.datasets import Recording
     from daemon.offline.evaluation import score, stream_run
@@ -106,6 +109,55 @@ def test_training_table_gives_the_models_choices_and_its_live_figures(tmp_path: 
     # the operating curve is this model's: at its own commit level, its self-paced outcome
     point = next(q for q in out["operating"] if q["commit"] == out["decision"]["best"]["commit"])
     assert [point[k] for k in keys[:2]] == [out["test"]["self-paced"][k] for k in keys[:2]]
+    operating_plot({"S000": out["operating"]}, tmp_path / "operating_curve.png")
+    assert (tmp_path / "operating_curve.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+@pytest.mark.skipif(not (DATA / "MNE-eegbci-data/files/eegmmidb/1.0.0/S001/S001R11.edf").is_file(),
+                    reason="../shared/data absent")
+def test_report_on_real_data(tmp_path: Path) -> None:
+    """`intentd report --models` on a model `intentd train` wrote (a one-point grid, the prior
+    chosen by CV, no rest stage, to keep it short: training_table's two-stage figures are checked
+    above): every table and figure of a binary model, and what its training chose."""
+    models = tmp_path / "models"
+    train = subprocess.run([sys.executable, "-m", "daemon", "train", "--subject", "1", "--runs", "3,7", "--data-path",
+                            str(DATA), "--out", str(models / "S001.npz"), "--channel-sets", "sensorimotor",
+                            "--windows", "320", "--bands", "8-30", "--shifts", "0.5", "--C", "1", "--gammas", "0.3",
+                            "--no-rest"], capture_output=True, text=True, timeout=3000)
+    assert train.returncode == 0, train.stderr
+    out = tmp_path / "report"
+    proc = subprocess.run([sys.executable, "-m", "daemon", "report", "--subjects", "1", "--data-path", str(DATA),
+                           "--out", str(out), "--quick", "--stride", "96", "--models", str(models)],
+                          capture_output=True, text=True, timeout=3000)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("report.md", "report.html", "report.json", "table1_grid.png", "table2_features.png",
+                 "table3_classifiers.png", "regions.png", "baselines.png", "fig4_probability.png"):
+        assert (out / name).stat().st_size > 0
+    assert not (out / "operating_curve.png").exists()  # a binary model has no rest stage to sweep
+    assert not (out / "S001.npz").exists()  # the given model is reported, not trained again
+    assert "\r" not in proc.stderr  # no progress bar in a pipe (tests/test_progress.py: on a TTY)
+    report = json.loads((out / "report.json").read_text())
+    rows = report["candidates"]["S001"]
+    assert [r["name"] for r in rows] == ["ts_8-30_logreg", "ts_8-30_svm", "ts_8-30_logreg_1-2-3s", "fb5_logreg"]
+    assert sum(r["chosen"] for r in rows) == 1
+    assert all(0.0 < r["cv_accuracy"] < 1.0 and 0.0 < r["test_accuracy"] < 1.0 for r in rows)
+    md = (out / "report.md").read_text()
+    assert "## Candidates" in md and "| S001 | fb5_logreg |" in md
+    # what `intentd train` chose: the one grid point, the prior's candidates, never the subject itself
+    training = report["training"]["S001"]
+    assert training["model"] == str(models / "S001.npz")
+    assert training["model_id"] == json.loads((models / "S001.npz.report.json").read_text())["model_id"]
+    assert (training["search"]["channels"], training["search"]["window"]) == ("sensorimotor", 320)
+    assert "S001" not in training["prior_subjects"] and len(training["prior_subjects"]) >= 1
+    prior = training["prior"]
+    assert [(q["weight"], q["C"]) for q in prior] == [(w, c) for w in (None, 1.0, 3.0) for c in (0.1, 1.0, 10.0)]
+    assert sum(q["chosen"] for q in prior) == 1
+    assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
+    assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
+    assert "rest_stage" not in training and "self-paced" not in training["test"]
+    assert 0.5 < training["test"]["sample_accuracy"] < 1.0 and "cued" in training["test"]
 
 
 def test_baselines_learn_the_rhythm(split) -> None:

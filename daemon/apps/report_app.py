@@ -253,24 +253,26 @@ def training_table(model: Model, model_file: str, train, test, args, bar) -> dic
     return out
 
 
-def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple]:
+def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple | None]:
     """``intentd evaluate``'s figures of ``model`` on ``rec`` (sample accuracy on the cue span;
-    per mode, directive accuracy and false directives per minute of clean rest), and the
-    recording's live probabilities (:func:`analyses.stream_probabilities`). Cued, through
-    ``evaluate``'s own streaming; self-paced, the evidence policy replayed over those
+    per mode, directive accuracy and false directives per minute of clean rest), and, for a
+    model with a rest stage, the recording's live probabilities
+    (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own streaming;
+    self-paced (models with a rest stage: the evidence policy), that policy replayed over those
     probabilities at the model's levels (the live policy's commits, ``tests/test_directives.py``)."""
     bar("test runs", 0, 2)
     run = stream_run(model, rec, decision=model.engine.decision.model_copy(update={"mode": Mode.CUED}))
-    bar("test runs", 1, 2)
-    streamed = analyses.stream_probabilities(model, select(rec, list(model.channels)))
-    bar("test runs", 2, 2)
     keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
     cued = recording_outcomes(run.events(), rec, OutcomeMode.CUED)
     out = {"sample_accuracy": score(run.samples, rec, (0.0, 0.0))["sample_accuracy"],
            OutcomeMode.CUED.value: {k: cued[k] for k in keys}}
+    streamed = None
+    bar("test runs", 1, 2)
     if model.rest is not None:
+        streamed = analyses.stream_probabilities(model, select(rec, list(model.channels)))
         sp = analyses.replayed_outcomes(model, rec, streamed)
         out[OutcomeMode.SELF_PACED.value] = {k: sp[k] for k in keys}
+    bar("test runs", 2, 2)
     return out, streamed
 
 
