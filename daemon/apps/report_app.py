@@ -405,8 +405,8 @@ def run(args: argparse.Namespace) -> int:
         "search's best setting (grouped CV), the cross-subject prior (the other EEGMMIDB subjects under "
         "`--data-path`, at most 8, re-centred, pooled with this subject's windows at the weight, or none, "
         "that leave-one-run-out CV chooses), what the rest stage learns from and the decision levels "
-        "(out-of-fold directives), each by CV inside the training runs. The model is saved beside this "
-        "report (`S<subject>.npz`). The test figures (each prior candidate fitted on all training runs "
+        "(out-of-fold directives), each by CV inside the training runs. The model is the one `--models` "
+        "names, or one trained here and saved beside this report (`S<subject>.npz`). The test figures (each prior candidate fitted on all training runs "
         "and scored on the test runs' cue-span windows; the model streamed through the live path, "
         "self-paced and cued, as `intentd evaluate` does) are shown for comparison only: they take no "
         "part in any choice.",

@@ -63,6 +63,8 @@ class Recorder:
         self.error: str | None = None  # why writing stopped (e.g. disk full); None while healthy
         self._base: int | None = None  # stream seq of row 0 (the first chunk recorded)
         self._held: deque[tuple[str, bytes]] = deque()  # eeg / markers awaiting the description
+        self._handlers = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
+                          "mocap": self._on_mocap}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._files: dict[str, object] = {}
@@ -173,10 +175,8 @@ class Recorder:
 
     def _handle(self, kind: str, payload: bytes) -> None:
         """Decode and write one message; a malformed one is counted in ``rejected``."""
-        handler = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
-                   "mocap": self._on_mocap}[kind]
         try:
-            handler(payload)
+            self._handlers[kind](payload)
         except (WireError, ValueError):
             self.rejected += 1
 
