@@ -63,15 +63,14 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
         st = train_subject(train, engine, provenance=prov, rest=rest, prior_sources=sources)
     model = st.result.model
     run = stream_run(model, test, chunk=16)
-    samples = run.samples
     cued = model.engine.decision.model_copy(update={"mode": "cued"})
     outcomes = {
         "self_paced": recording_outcomes(run.events(), test, OutcomeMode.SELF_PACED),
         "cued": recording_outcomes(stream_run(model, test, 16, cued).events(), test, OutcomeMode.CUED),
     }
     lab = model.provenance["labelling"]
-    own = score(samples, test, (lab["pre_s"], lab["post_s"]))
-    cue = score(samples, test, (0.0, 0.0))
+    own = score(run.study, test, (lab["pre_s"], lab["post_s"]))
+    cue = score(run.study, test, (0.0, 0.0))
     if select == "pipelines":
         sel = model.provenance["selection"]
         best = {"pipeline": sel["chosen"], "C": sel["C"],

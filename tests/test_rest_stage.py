@@ -428,3 +428,26 @@ def test_a_rest_stage_candidate_without_windows_to_learn_from_is_skipped():
     assert "skipped" in table[1] and not table[1]["chosen"]
     assert "skipped" not in table[0] and "skipped" not in table[2]
     assert sum(c["chosen"] for c in table) == 1
+
+
+def test_the_study_decisions_are_scored_whatever_the_live_policy():
+    """``decision_accuracy`` is the study's figure for every model (issue 14): the evidence
+    policy's run carries the study stage's labels, equal to a study-policy run's own, through a
+    stretch of non-finite samples (a reset inside a chunk) too."""
+    from daemon.core.decision import Policy
+    from daemon.datasets import Recording
+    from daemon.offline.evaluation import score, stream_run
+
+    model = rest_model().model
+    x, events = rest_events(n_trials=6, seed=5)
+    x[3000:3005] = np.nan
+    rec = Recording(x, FS, list(CHANNELS), events, "S000", "synthetic:5")
+    evidence = stream_run(model, rec, chunk=16)
+    study = stream_run(model, rec, 16, model.engine.decision.model_copy(update={"policy": "study"}))
+    assert (evidence.policy, study.policy) == (Policy.EVIDENCE, Policy.STUDY)
+    np.testing.assert_array_equal(evidence.study.seq, study.samples.seq)
+    np.testing.assert_array_equal(evidence.study.p_right, study.samples.p_right)
+    np.testing.assert_array_equal(evidence.study.decision, study.samples.decision)
+    np.testing.assert_array_equal(study.study.decision, study.samples.decision)
+    assert (evidence.samples.decision != evidence.study.decision).mean() > 0.3  # the evidence labels differ
+    assert score(evidence.study, rec)["decision_accuracy"] == score(study.samples, rec)["decision_accuracy"] > 0.8

@@ -64,13 +64,13 @@ def run(args: argparse.Namespace) -> int:
     bar = progress_bar("stream")
     with threadpool_limits(1):
         run = stream_run(model, rec, args.chunk, decision, progress=lambda d, t: bar("full speed", d, t))
-    samples, published = run.samples, run.published
+    study, published = run.study, run.published
     summary = {
         "model_id": model.model_id, "source": rec.source, "chunk": args.chunk,
         **recording_outcomes(run.events(), rec, args.mode),
         "policy": run.policy.value,
-        **score(samples, rec, span),
-        "cue_span": {k: v for k, v in score(samples, rec, (0.0, 0.0)).items()
+        **score(study, rec, span),
+        "cue_span": {k: v for k, v in score(study, rec, (0.0, 0.0)).items()
                      if k in ("sample_accuracy", "decision_accuracy")},
         "published": score(published, rec, span),
         "decision_stage": decision.model_dump(),

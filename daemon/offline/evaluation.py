@@ -10,8 +10,13 @@ Definitions (per recording; spans relative to each left/right cue, ``span=(pre_s
 
 - ``sample_accuracy``: over predictions (p not NaN) whose newest sample lies in a trial span,
   the fraction whose argmax is the trial's label.
-- ``decision_accuracy``: per trial, the majority label of the decisions (after threshold,
-  queue, vote) that are not ``none`` within the span; a trial without one counts as wrong.
+- ``decision_accuracy``: per trial, the majority label of the study's decisions (threshold,
+  queue, vote) that are not ``none`` within the span; a trial without one counts as wrong. The
+  study stage runs over the live engine's probabilities whatever the live policy
+  (:attr:`Streamed.study`), so the figure means the same for a model whose policy is the
+  evidence policy; that policy's own answers are scored as directives
+  (:mod:`daemon.offline.outcomes`). Scored on :attr:`Streamed.published` (and over Zenoh), it is
+  the published labels' figure: the live policy's.
 - ``time_to_first_correct_s``: from the cue to the first decision equal to the trial's label
   (within the span), median over trials that have one.
 """
@@ -57,12 +62,18 @@ def stream_info_of(recording: Recording, stream: str = "eval", dtype: str = "flo
 
 @dataclass
 class Streamed:
-    """A streaming run: per-sample and published traces, and every directive issued."""
+    """A streaming run: per-sample and published traces, and every directive issued.
+
+    ``samples`` and ``published`` carry the live policy's labels; ``study`` is ``samples`` with
+    the study stage's labels (threshold, queue, vote) over the same probabilities, the ones the
+    module's ``decision_accuracy`` is defined on (equal to ``samples`` under the study policy).
+    """
 
     samples: Trace
     published: Trace
     directives: list[Directive]
     policy: Policy  # the policy the engine resolved (auto -> evidence or study)
+    study: Trace
 
     def events(self) -> list[Event]:
         """The directives as outcome events (times from the recording's first sample)."""
@@ -112,9 +123,11 @@ def stream_run(
     session.on_info(info)
     directives: list[Directive] = []
     session.engine.on_directive = directives.append
+    study = session.engine.policy.record_study()
     cues = sorted((e.onset, e.label) for e in recording.events if cue_kind(e.label) is not None)
     ratio = recording.sfreq / model.engine.dsp.sfreq
     s_seq, s_p, s_d, p_seq, p_p, p_d = [], [], [], [], [], []
+    n_study = 0
     n = recording.n_samples
     for a in range(0, n, chunk):
         b = min(n, a + chunk)
@@ -133,6 +146,7 @@ def stream_run(
         s_seq.append(pos)
         s_p.append(out.proba[:, 1])
         s_d.append(np.array([LABEL_CODE[o.label] for o in out.outputs]))
+        n_study += m  # the policy steps once per output: study[k] is the k-th output's label
         if out.decision is not None:
             d = out.decision
             p_seq.append(d.seq)
@@ -142,7 +156,11 @@ def stream_run(
             progress(b, n)
     samples = Trace(np.concatenate(s_seq), np.concatenate(s_p), np.concatenate(s_d)) if s_seq else Trace.empty()
     published = Trace(np.array(p_seq, np.int64), np.array(p_p, float), np.array(p_d, np.int64))
-    return Streamed(samples, published, directives, session.engine.policy.policy)
+    if len(study) != n_study:
+        raise RuntimeError(f"the study stage gave {len(study)} labels for {n_study} outputs")
+    study_codes = np.array([LABEL_CODE[label] for label in study], np.int64)
+    return Streamed(samples, published, directives, session.engine.policy.policy,
+                    Trace(samples.seq, samples.p_right, study_codes))
 
 
 def trial_verdicts(decision: np.ndarray, trial: np.ndarray, recording: Recording) -> list[tuple[int, int]]:

@@ -107,6 +107,14 @@ class DecisionPolicy:
         self._last_label = Side.NONE
         self._first_vote = [None, None]
         self.n = 0
+        self.study_labels: list[Side] | None = None  # see record_study
+
+    def record_study(self) -> list[Side]:
+        """From now on, append the study stage's per-sample label (threshold, queue, vote) to the
+        returned list, whatever the policy: the evaluation scores the study's decision accuracy of
+        a model whose live policy is the evidence policy from the same run (issue 14)."""
+        self.study_labels = []
+        return self.study_labels
 
     def reset(self) -> None:
         """After a gap: no decision or commit from data before it (pending cues stay)."""
@@ -137,9 +145,13 @@ class DecisionPolicy:
         self.n += 1
         if self.evidence is not None:
             out, commit = self.evidence.step(p, p_rest, abstain, position, t)
+            if self.study_labels is not None:
+                self.study_labels.append(self.stage.step(p, abstain).label)
         else:
             out = self.stage.step(p, abstain)
             commit = self._study_commit(out, position, t)
+            if self.study_labels is not None:
+                self.study_labels.append(out.label)
         directives: list[Directive] = []
         if self.mode is Mode.SELF_PACED:
             if commit is not None:
