@@ -69,8 +69,8 @@ engine:  # signal path and classifier
     # random seed of training (int; >= 0)
     seed: 0
   decision:  # decision stage
-    # delta: act only when max p > delta (float; >= 0.5, <= 1.0)
-    threshold: 0.6
+    # delta: act only when max p > delta; null: the model's (CV at training for a model with a rest stage), else 0.6 (float | None; >= 0.5, <= 1.0)
+    threshold: null
     # q: number of last accepted predictions that vote (int; >= 1, <= 4096)
     queue: 16
     # fraction of the queue a label must exceed to win the vote (float; >= 0.5, < 1.0)

@@ -105,6 +105,9 @@ def test_training_table_gives_the_models_choices_and_its_live_figures(tmp_path: 
         o = recording_outcomes(run.events(), test, mode)
         assert [out["test"][mode.value][k] for k in keys] == [o[k] for k in keys], mode
     assert out["test"]["sample_accuracy"] == score(run.samples, test, (0.0, 0.0))["sample_accuracy"]
+    assert out["test"]["decision_accuracy"] == score(run.study, test, (0.0, 0.0))["decision_accuracy"]
+    assert out["decision"]["threshold"] == model.engine.decision.threshold
+    assert [q["threshold"] for q in out["thresholds"]] == [0.5, 0.55, 0.6, 0.65, 0.7, 0.8]
     assert out["test"]["self-paced"]["directive_accuracy"] > 0  # the synthetic intentions are found
     # the operating curve is this model's: at its own commit level, its self-paced outcome
     point = next(q for q in out["operating"] if q["commit"] == out["decision"]["best"]["commit"])

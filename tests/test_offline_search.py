@@ -94,3 +94,38 @@ def test_decision_search_holds_out_every_window_once_and_finds_working_levels() 
     # windows hold the rest and the next trial, whose side is unrelated: no span is good.
     late = search_decision(recs, engine, 0.5, grid, oof=oof, cue_offset_s=6.0)
     assert max(late.cue_spans.values()) < 0.8
+
+
+def test_the_study_threshold_is_chosen_by_its_per_trial_majority() -> None:
+    """Out-of-fold probabilities built so that each trial's samples favour its side just above
+    0.5 while a few name the other side at 0.65: a threshold of 0.6 or more keeps only the wrong
+    votes, a lower one lets the majority answer. The scores are the study's per-trial majority in
+    the labelled span, and ties go to the threshold nearest the configured one (0.6)."""
+    from daemon.offline.search import OutOfFold, PolicyGrid, search_decision
+
+    rec = with_rest(cued_run(n_trials=8, seed=5))
+    engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
+    stride = 8
+    samples = np.arange(0, rec.n_samples, stride)
+    p = np.full((len(samples), 3), np.nan)
+    p[:, :2], p[:, 2] = 0.5, 0.9
+    t = samples / rec.sfreq
+    rng = np.random.default_rng(0)
+    for e in rec.events:
+        if e.label not in ("left", "right"):
+            continue
+        s = int(e.label == "right")
+        m = np.flatnonzero((t >= e.onset / FS) & (t < (e.onset + e.duration) / FS))
+        p[m, s], p[m, 1 - s] = 0.58, 0.42
+        few = rng.choice(m, size=len(m) // 5, replace=False)
+        p[few, 1 - s], p[few, s] = 0.65, 0.35
+        after = np.flatnonzero((t >= (e.onset + e.duration) / FS) & (t < (e.onset + e.duration) / FS + 3.0))
+        p[after, 1 - s], p[after, s] = 0.58, 0.42  # the 3 s after a trial favour the other side
+    oof = OutOfFold([(0, samples, p)], FS / stride)
+    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,), stride=stride)
+    found = search_decision([rec], engine, 0.0, grid, oof=oof)
+    assert found.thresholds == {0.5: 1.0, 0.55: 1.0, 0.6: 0.0, 0.65: 0.0, 0.7: 0.0, 0.8: 0.0}
+    assert found.threshold == 0.55
+    # Scored in the labelled span: shifted 2.5 s, most of it is the other side's 3 s after the trial.
+    late = search_decision([rec], engine, 2.5, grid, oof=oof)
+    assert late.thresholds[0.5] == late.thresholds[0.55] == 0.0

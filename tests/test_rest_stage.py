@@ -325,6 +325,11 @@ def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
     assert sum(c["chosen"] for c in table) == 1
     won = next(c for c in table if c["chosen"])
     assert every.provenance["labelling"]["rest_windows"] == won["windows"]
+    # the study stage's threshold is the one its CV chose
+    ds = every.provenance["decision_search"]
+    assert [q["threshold"] for q in ds["thresholds"]] == list(grid.thresholds)
+    assert every.engine.decision.threshold == ds["threshold"] == max(
+        ds["thresholds"], key=lambda q: (q["cv_decision_accuracy"], -abs(q["threshold"] - 0.6), -q["threshold"]))["threshold"]
     assert every.engine.features.rest_window == (None if won["rest_window_s"] is None else 160)
     # only "whole": the final rest stage is the one fitted on whole windows of the model's 2 s
     m = train_subject(recs, base, space, policy_grid=grid,

@@ -245,7 +245,9 @@ def training_table(model: Model, model_file: str, train, test, args, bar) -> dic
     if "decision_search" in prov:
         ds = prov["decision_search"]
         out["rest_stage"] = ds["rest_stage"]
-        out["decision"] = {"best": ds["best"], "cue_span_s": ds["cue_span_s"], "cue_rule": ds["cue_rule"]}
+        out["decision"] = {"best": ds["best"], "cue_span_s": ds["cue_span_s"], "cue_rule": ds["cue_rule"],
+                           "threshold": ds.get("threshold")}
+        out["thresholds"] = ds.get("thresholds", [])
     rec = concatenate(test) if len(test) > 1 else test[0]
     out["test"], streamed = shipped_outcomes(model, rec, bar)
     if model.rest is not None:  # the operating curve (issue 12) of the same model and probabilities
@@ -255,7 +257,7 @@ def training_table(model: Model, model_file: str, train, test, args, bar) -> dic
 
 def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple | None]:
     """``intentd evaluate``'s figures of ``model`` on ``rec`` (sample accuracy on the cue span;
-    per mode, directive accuracy and false directives per minute of clean rest), and, for a
+    the study's decision accuracy on the labelled span; per mode, directive accuracy and false directives per minute of clean rest), and, for a
     model with a rest stage, the recording's live probabilities
     (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own streaming;
     self-paced (models with a rest stage: the evidence policy), that policy replayed over those
@@ -264,7 +266,10 @@ def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple | None]:
     run = stream_run(model, rec, decision=model.engine.decision.model_copy(update={"mode": Mode.CUED}))
     keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
     cued = recording_outcomes(run.events(), rec, OutcomeMode.CUED)
+    lab = model.provenance.get("labelling", {})
+    span = (float(lab.get("pre_s", 0.0)), float(lab.get("post_s", 0.0)))
     out = {"sample_accuracy": score(run.samples, rec, (0.0, 0.0))["sample_accuracy"],
+           "decision_accuracy": score(run.study, rec, span)["decision_accuracy"],
            OutcomeMode.CUED.value: {k: cued[k] for k in keys}}
     streamed = None
     bar("test runs", 1, 2)
@@ -288,12 +293,17 @@ def training_markdown(results: list[dict]) -> str:
                   *(("skipped", "", "") if c.get("skipped") else
                     (c["cv_directive_accuracy"], c["cv_false_directives_per_min"], "yes" if c["chosen"] else ""))]
                  for r in results for c in r["training"].get("rest_stage", [])]
+    threshold_rows = [[f"S{r['subject']:03d}", q["threshold"], q["cv_decision_accuracy"],
+                       "yes" if q["threshold"] == r["training"]["decision"]["threshold"] else ""]
+                      for r in results for q in r["training"].get("thresholds", [])]
     test_rows = []
     for r in results:
         t, d = r["training"]["test"], r["training"].get("decision")
         test_rows.append([f"S{r['subject']:03d}", r["training"]["model"],
                           "" if d is None else f"{d['cue_span_s'][0]:g}-{d['cue_span_s'][1]:g} s, {d['cue_rule']}",
-                          "" if d is None else d["best"]["commit"], t["sample_accuracy"],
+                          "" if d is None else d["best"]["commit"],
+                          "" if d is None or d.get("threshold") is None else d["threshold"],
+                          t["sample_accuracy"], t["decision_accuracy"],
                           *((t["self-paced"]["directive_accuracy"], t["self-paced"]["false_directives_per_min"])
                             if "self-paced" in t else ("", "")), t["cued"]["directive_accuracy"]])
     text = md_table(["subject", "channels", "window", "band", "label shift", "C", "gamma", "CV accuracy"], search_rows)
@@ -303,7 +313,10 @@ def training_markdown(results: list[dict]) -> str:
     if rest_rows:
         text += "\n\n" + md_table(["subject", "rest stage learns from", "features", "CV directive accuracy",
                                      "CV false/min", "chosen"], rest_rows)
-    text += "\n\n" + md_table(["subject", "model", "cued span, rule", "commit", "test sample accuracy (cue span)",
+    if threshold_rows:
+        text += "\n\n" + md_table(["subject", "study threshold", "CV decision accuracy", "chosen"], threshold_rows)
+    text += "\n\n" + md_table(["subject", "model", "cued span, rule", "commit", "study threshold",
+                                 "test sample accuracy (cue span)", "test decision accuracy",
                                  "test self-paced directive accuracy", "test false/min", "test cued directive accuracy"],
                                 test_rows)
     return text

@@ -97,7 +97,8 @@ class ClassifierConfig(Section):
 
 
 class DecisionConfig(Section):
-    threshold: float = Field(0.6, ge=0.5, le=1.0, description="delta: act only when max p > delta")
+    threshold: float | None = Field(None, ge=0.5, le=1.0, description="delta: act only when max p > delta; "
+                                    "null: the model's (CV at training for a model with a rest stage), else 0.6")
     queue: int = Field(16, ge=1, le=4096, description="q: number of last accepted predictions that vote")
     majority: float = Field(
         0.5, ge=0.5, lt=1.0, description="fraction of the queue a label must exceed to win the vote"

@@ -35,7 +35,7 @@ from daemon.core.decision import Directive, Policy, cue_kind
 from daemon.core.model import Model
 from daemon.datasets import Recording, recording_description
 from daemon.offline.labelling import cue_labels
-from daemon.offline.outcomes import Event
+from daemon.offline.outcomes import Event, majority_verdict
 from daemon.service.stream_session import StreamSession
 from daemon.wire import StreamInfo, decode_chunk, encode_chunk
 
@@ -171,13 +171,8 @@ def trial_verdicts(decision: np.ndarray, trial: np.ndarray, recording: Recording
     truths = [CLASSES.index(e.label) for e in recording.events if e.label in CLASSES]
     out = []
     for k, truth in enumerate(truths):
-        committed = decision[(trial == k) & (decision >= 0)]
-        if committed.size:
-            counts = np.bincount(committed, minlength=2)
-            verdict = int(np.argmax(counts)) if counts[0] != counts[1] else int(committed[-1])
-        else:
-            verdict = 2
-        out.append((truth, verdict))
+        verdict = majority_verdict(decision[(trial == k) & (decision >= 0)])
+        out.append((truth, 2 if verdict is None else verdict))
     return out
 
 

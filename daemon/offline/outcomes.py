@@ -63,6 +63,15 @@ def trials_of(recording, offset_s: float = 0.0) -> list[Trial]:
             for e in recording.events if e.label in ("left", "right")]
 
 
+def majority_verdict(codes: np.ndarray) -> int | None:
+    """A trial's verdict from its decisions' codes (0 left, 1 right; ``none`` already removed):
+    the majority, a tie going to the last one; None without any (the study's per-trial rule)."""
+    if codes.size == 0:
+        return None
+    counts = np.bincount(codes, minlength=2)
+    return int(np.argmax(counts)) if counts[0] != counts[1] else int(codes[-1])
+
+
 def clean_rest_of(recording, settle_s: float = SETTLE_S, offset_s: float = 0.0) -> list[tuple[float, float]]:
     """Clean-rest intervals (s) of a recording: ``settle_s`` after each rest onset to the next cue."""
     fs = recording.sfreq

@@ -295,6 +295,8 @@ class PolicyGrid:
     cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
     cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0, 5.0)
     cue_rules: tuple[str, ...] = ("mean_log_odds", "vote")  # daemon.core.decision.CueRule, simplest first
+    # The study stage's score threshold (delta), scored by its per-trial majority; the queue stays.
+    thresholds: tuple[float, ...] = (0.5, 0.55, 0.6, 0.65, 0.7, 0.8)
     folds: int = 4
     stride: int = 4
     settle_s: float = 2.0
@@ -324,6 +326,8 @@ class DecisionSearch:
     cue_spans: dict[tuple[float, float], float] = field(default_factory=dict)  # span -> CV accuracy (cue_rule)
     cue_rule: CueRule = CueRule.MEAN_LOG_ODDS  # cued mode's rule, chosen with the span
     cue_rules: dict[str, float] = field(default_factory=dict)  # rule -> CV accuracy at its best span
+    threshold: float | None = None  # the study stage's threshold, chosen by CV (None: not searched)
+    thresholds: dict[float, float] = field(default_factory=dict)  # threshold -> CV per-trial accuracy
 
     def curve(self) -> list[dict]:
         """The operating curve over commit levels at the best tau / dwell / gap / refractory."""
@@ -464,14 +468,18 @@ def out_of_folds(recordings: Sequence, engine: EngineConfig, shift: float, folds
 def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, grid: PolicyGrid | None = None,
                     oof: OutOfFold | None = None, cue_offset_s: float = 0.0,
                     prior: Prior | None = None) -> DecisionSearch:
-    """Choose the evidence policy's levels by CV inside the training recordings.
+    """Choose the evidence policy's levels, the cued span and rule and the study stage's
+    threshold by CV inside the training recordings.
 
     Every candidate runs :class:`daemon.core.decision.EvidencePolicy` (the live code) over the
     out-of-fold probabilities; directives are scored by :mod:`daemon.offline.outcomes` against
     the held-out segment's trials and clean rest. The cued span and rule are chosen on the same
     probabilities, the span counted from ``cue_offset_s`` after each left/right event (the
-    live cue: 0 when the left/right markers are the cues, the go delay when go markers are).
+    live cue: 0 when the left/right markers are the cues, the go delay when go markers are). The
+    study stage's threshold is scored by its per-trial majority (:func:`_score_study`) with the
+    configured queue, taken at the window rate over the same span of time.
     """
+    from daemon.core.decision import effective
     from daemon.offline.outcomes import clean_rest_of, trials_of
 
     grid = grid or PolicyGrid()
@@ -495,8 +503,14 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
     cue_rule, cue_span = max(cued, key=lambda k: (cued[k], -k[1][1], -k[1][0], -rules.index(k[0])))
     spans = {span: v for (r, span), v in cued.items() if r is cue_rule}
     best = max(out, key=lambda c: policy_rank(c, grid.max_false_per_min))
+    d = effective(engine.decision)
+    queue = max(1, round(d.queue * oof.fs / engine.dsp.sfreq))  # the same span of time at the window rate
+    thresholds = {th: _score_study(segs, th, queue, d.majority, shift) for th in grid.thresholds}
+    # ties: the threshold nearest the configured one, then the lower
+    threshold = max(thresholds, key=lambda th: (thresholds[th], -abs(th - d.threshold), -th))
     return DecisionSearch(best, out, cue_span, spans, cue_rule,
-                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules})
+                          {r.value: max(v for (q, _), v in cued.items() if q is r) for r in rules},
+                          threshold, thresholds)
 
 
 def policy_rank(c: PolicyCandidate, max_false_per_min: float) -> tuple:
@@ -588,6 +602,26 @@ def _score_policy(segs: list, fs: float, reject: float, commit: float, gate: flo
         rest_min += o["clean_rest_min"]
     return PolicyCandidate(commit, reject, gate, tau, dwell, refr, correct / n if n else 0.0,
                            false / rest_min if rest_min else float("inf"))
+
+
+def _score_study(segs: list, threshold: float, queue: int, majority: float, shift: float) -> float:
+    """The study's per-trial accuracy of a threshold: the live decision stage over each held-out
+    segment's left/right probabilities, and per trial the majority of its decisions in the
+    labelled span (onset + ``shift`` to end + ``shift``: ``intentd evaluate``'s
+    ``decision_accuracy``, :func:`daemon.offline.outcomes.majority_verdict`); undecided = wrong."""
+    from daemon.core.decision import SIDES, DecisionStage
+    from daemon.offline.outcomes import majority_verdict
+
+    n = correct = 0
+    for t, p, trials, _, _ in segs:
+        stage = DecisionStage(threshold, queue, majority)
+        labels = [stage.step(row if np.isfinite(row[0]) else None).label for row in p[:, :2]]
+        codes = np.array([SIDES.index(lab) if lab in SIDES else -1 for lab in labels], np.int64)
+        for tr in trials:
+            m = (t >= tr.onset + shift) & (t < tr.end + shift) & (codes >= 0)
+            n += 1
+            correct += int(majority_verdict(codes[m]) == SIDES.index(tr.side))
+    return correct / n if n else 0.0
 
 
 def _score_cued(segs: list, span: tuple[float, float], rule: CueRule) -> float:

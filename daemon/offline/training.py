@@ -289,8 +289,9 @@ def train_subject(
         ``progress(what, done, total)``.
     rest : bool
         Learn a rest stage from the recordings' rest events (clean rest, see
-        :mod:`daemon.offline.labelling`) and choose the evidence policy's levels by CV
-        (:func:`daemon.offline.search.search_decision`). Without rest events the model is binary.
+        :mod:`daemon.offline.labelling`) and choose the evidence policy's levels and the study
+        stage's threshold by CV (:func:`daemon.offline.search.search_decision`). Without rest
+        events the model is binary and keeps the configured threshold.
     policy_grid : daemon.offline.search.PolicyGrid, optional
     rest_bands : sequence of (low, high)
         Candidate bands of the rest stage's own branch (``dsp.rest_band``), chosen by
@@ -359,14 +360,18 @@ def train_subject(
             whole = rest_window_s(engine) if chosen.windows is RestWindows.WHOLE else None
             prov["labelling"]["rest_windows"] = RestWindows(chosen.windows).value
             engine = engine.model_copy(update={"decision": engine.decision.model_copy(
-                update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value})})
+                update={**ds.best.settings(), "cue_span_s": ds.cue_span, "cue_rule": ds.cue_rule.value,
+                        "threshold": ds.threshold})})
             prov["decision_search"] = {"best": {**ds.best.settings(), "cv_directive_accuracy": ds.best.directive_accuracy,
                                                 "cv_false_directives_per_min": ds.best.false_per_min},
                                        "curve": ds.curve(), "n_candidates": len(ds.candidates),
                                        "cue_span_s": list(ds.cue_span), "cue_rule": ds.cue_rule.value,
                                        "cue_rules": ds.cue_rules, "rest_stage": rest_stage_cv,
                                        "cue_spans": [{"span_s": list(k), "cv_directive_accuracy": v}
-                                                     for k, v in ds.cue_spans.items()]}
+                                                     for k, v in ds.cue_spans.items()],
+                                       "threshold": ds.threshold,
+                                       "thresholds": [{"threshold": k, "cv_decision_accuracy": v}
+                                                      for k, v in ds.thresholds.items()]}
             if progress:
                 progress("decision levels (out-of-fold)", 1, 1)
         items = [calibration_blocks(labelled_from_cues(r, -shift, shift, settle, whole)) for r in recs]

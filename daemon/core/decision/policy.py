@@ -28,14 +28,14 @@ from daemon.core.decision.stage import DecisionOutput, DecisionStage
 from daemon.core.decision.vocab import SIDES, CueRule, Mode, Policy, Reason, Side, cue_kind
 
 MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are dropped (counted)
-LEVELS = ("tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s", "cue_rule")
-DEFAULT_LEVELS = {"tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0,
+LEVELS = ("threshold", "tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s", "cue_rule")
+DEFAULT_LEVELS = {"threshold": 0.6, "tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0,
                   "cue_span_s": (0.5, 2.0), "cue_rule": "mean_log_odds"}
 
 
 def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = None) -> DecisionConfig:
-    """``decision`` with every unset (null) level and cue span taken from the model's decision
-    settings (chosen by CV at training), else from :data:`DEFAULT_LEVELS`."""
+    """``decision`` with every unset (null) level, threshold and cue span taken from the model's
+    decision settings (chosen by CV at training), else from :data:`DEFAULT_LEVELS`."""
     fill = {}
     for k in LEVELS:
         if getattr(decision, k) is None:
