@@ -456,3 +456,33 @@ def test_the_study_decisions_are_scored_whatever_the_live_policy():
     np.testing.assert_array_equal(study.study.decision, study.samples.decision)
     assert (evidence.samples.decision != evidence.study.decision).mean() > 0.3  # the evidence labels differ
     assert score(evidence.study, rec)["decision_accuracy"] == score(study.samples, rec)["decision_accuracy"] > 0.8
+
+
+def test_every_choice_of_the_default_training_reads_only_its_training_runs(monkeypatch):
+    """The grid search, the prior's weight, the rest stage, the decision levels and the study
+    threshold of `intentd train`'s default training see windows of the training runs (and the
+    prior's other subject) only: a held-out run cannot take part in any choice."""
+    import daemon.offline.prior as prior_mod
+    import daemon.offline.search as search_mod
+    from daemon.datasets import Recording
+    from daemon.offline.training import train_subject
+
+    seen: set[str] = set()
+    real = search_mod.all_windows
+
+    def spy(recordings, engine, stride):
+        seen.update(r.source for r in recordings)
+        return real(recordings, engine, stride)
+
+    monkeypatch.setattr(search_mod, "all_windows", spy)
+    monkeypatch.setattr(prior_mod, "all_windows", spy)
+    train = calibration_runs()
+    other = []
+    for seed in (7, 8):
+        x, events = rest_events(n_trials=8, seed=seed)
+        other.append(Recording(x, FS, list(CHANNELS), events, "S900", f"synthetic:{seed}"))
+    space, grid = small_search()
+    model = train_subject(train, parse_config({}, {}).engine, space, policy_grid=grid,
+                          prior_sources={"S900": other}).result.model
+    assert seen == {"synthetic:1", "synthetic:2", "synthetic:7", "synthetic:8"}
+    assert "prior_cv" in model.provenance and "threshold" in model.provenance["decision_search"]
