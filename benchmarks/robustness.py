@@ -14,7 +14,8 @@ chunks, the daemon's path), for each protocol and each of four settings (``off``
   at known times (``daemon.offline.inject``; seed = subject).
 
 Decision accuracy is ``intentd evaluate``'s (``daemon.offline.evaluation.trial_verdicts``):
-per left/right trial, the majority of the engine's non-``none`` decisions emitted while the
+per left/right trial, the majority of the study stage's non-``none`` decisions (threshold,
+queue, vote, recorded by the engine's policy whatever the live policy) emitted while the
 trial's cue is on (onset to end, a tie going to the last) vs the trial's label; a trial without
 any decision counts as wrong, and the fraction of such trials is reported as ``abstain``.
 Training (per subject, on the training runs only):
@@ -49,13 +50,13 @@ SETTINGS = ("off", "potato", "recentering", "both")
 CHUNK = 32
 
 
-def trial_outcomes(decisions, rec) -> tuple[list[int], int]:
+def trial_outcomes(labels, rec) -> tuple[list[int], int]:
     """Per left/right trial of a run, 1 correct or 0 wrong (no decision is wrong), by the
-    evaluation's own rule; and the number of trials without any decision."""
+    evaluation's own rule on the per-sample ``labels``; and the number of trials without any decision."""
     from daemon.offline.evaluation import LABEL_CODE, trial_verdicts
     from daemon.offline.labelling import cue_labels
 
-    codes = np.array([LABEL_CODE[d.label] for d in decisions], np.int64)
+    codes = np.array([LABEL_CODE[label] for label in labels], np.int64)
     _, trials = cue_labels(rec.n_samples, rec.events, rec.sfreq)
     verdicts = trial_verdicts(codes, trials[: len(codes)], rec)
     return [int(v == t) for t, v in verdicts], sum(v == 2 for _, v in verdicts)
@@ -68,22 +69,22 @@ def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
     art = ArtifactConfig(enabled=setting in ("potato", "both"))
     ada = AdaptationConfig(enabled=setting in ("recentering", "both"))
     eng = StreamEngine(model, sfreq, artifact=art, adaptation=ada)
-    decisions = []
+    study = eng.policy.record_study()  # the study stage's labels, one per output
     for i in range(0, len(data), CHUNK):
-        decisions.extend(eng.process(data[i : i + CHUNK]).decisions)
+        eng.process(data[i : i + CHUNK])
     info = {"artifact_windows": int(eng.counters.abstained.get("artifact", 0))}
     if eng.live is not None and eng.live.recentering is not None:
         info["reference_moved"] = round(
             float(eng.live.recentering.distance_to(model.reference)), 4
         )
-    return decisions, info
+    return study, info
 
 
 def evaluate(model, rec, data: np.ndarray) -> dict:
     out = {}
     for setting in SETTINGS:
-        decisions, info = run_engine(model, data, rec.sfreq, setting)
-        outcomes, undecided = trial_outcomes(decisions, rec)
+        labels, info = run_engine(model, data, rec.sfreq, setting)
+        outcomes, undecided = trial_outcomes(labels, rec)
         t, c = len(outcomes), sum(outcomes)
         out[setting] = {
             "accuracy": round(c / t, 4) if t else None,
