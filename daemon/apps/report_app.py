@@ -257,9 +257,9 @@ def training_table(model: Model, model_file: str, train, test, args, bar) -> dic
 
 def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple | None]:
     """``intentd evaluate``'s figures of ``model`` on ``rec`` (sample accuracy on the cue span;
-    the study's decision accuracy on the labelled span; per mode, directive accuracy and false directives per minute of clean rest), and, for a
-    model with a rest stage, the recording's live probabilities
-    (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own streaming;
+    the study's decision accuracy on the labelled span; per mode, directive accuracy and false
+    directives per minute of clean rest), and, for a model with a rest stage, the recording's
+    live probabilities (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own streaming;
     self-paced (models with a rest stage: the evidence policy), that policy replayed over those
     probabilities at the model's levels (the live policy's commits, ``tests/test_directives.py``)."""
     bar("test runs", 0, 2)
@@ -417,8 +417,8 @@ def run(args: argparse.Namespace) -> int:
         "`intentd train`'s own training on the training runs, as its provenance records it: the grid "
         "search's best setting (grouped CV), the cross-subject prior (the other EEGMMIDB subjects under "
         "`--data-path`, at most 8, re-centred, pooled with this subject's windows at the weight, or none, "
-        "that leave-one-run-out CV chooses), what the rest stage learns from and the decision levels "
-        "(out-of-fold directives), each by CV inside the training runs. The model is the one `--models` "
+        "that leave-one-run-out CV chooses), what the rest stage learns from, the decision levels "
+        "(out-of-fold directives) and the study threshold (out-of-fold per-trial majority), each by CV inside the training runs. The model is the one `--models` "
         "names, or one trained here and saved beside this report (`S<subject>.npz`). The test figures (each prior candidate fitted on all training runs "
         "and scored on the test runs' cue-span windows; the model streamed through the live path, "
         "self-paced and cued, as `intentd evaluate` does) are shown for comparison only: they take no "

@@ -29,8 +29,8 @@ from daemon.core.decision.vocab import SIDES, CueRule, Mode, Policy, Reason, Sid
 
 MAX_PENDING_CUES = 64  # a flood of markers cannot grow memory; the oldest are dropped (counted)
 LEVELS = ("threshold", "tau_s", "reject", "commit", "rest_gate", "dwell_s", "refractory_s", "cue_span_s", "cue_rule")
-DEFAULT_LEVELS = {"threshold": 0.6, "tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25, "refractory_s": 3.0,
-                  "cue_span_s": (0.5, 2.0), "cue_rule": "mean_log_odds"}
+DEFAULT_LEVELS = {"threshold": 0.6, "tau_s": 0.5, "reject": 0.2, "commit": 1.0, "rest_gate": 10.0, "dwell_s": 0.25,
+                  "refractory_s": 3.0, "cue_span_s": (0.5, 2.0), "cue_rule": "mean_log_odds"}
 
 
 def effective(decision: DecisionConfig, model_decision: DecisionConfig | None = None) -> DecisionConfig:
