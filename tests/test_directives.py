@@ -183,3 +183,15 @@ def test_output_times_follow_t0_or_count_input_samples():
         s = live.process(x[a : a + 50], t0=1000.0 + a / 160.0)
         np.testing.assert_allclose(s.t, 1000.0 + (a + s.index) / 160.0, rtol=0, atol=1e-9)
         assert [d.side for d in s.directives] == [d.side for d in r.directives]
+
+
+def test_unset_threshold_and_levels_are_the_models_else_the_defaults():
+    """``null`` in the config takes the model's own (CV-chosen) threshold and levels; a set value
+    wins; with neither, the built-in defaults (the study's delta 0.6)."""
+    model = DecisionConfig(threshold=0.55, commit=0.75, cue_span_s=(0.0, 4.0))
+    pol = DecisionPolicy(DecisionConfig(), FS, has_rest=True, model_decision=model)
+    assert (pol.stage.threshold, pol.config.commit, pol.span) == (0.55, 0.75, (0.0, 4.0))
+    pol = DecisionPolicy(DecisionConfig(threshold=0.7), FS, has_rest=True, model_decision=model)
+    assert (pol.stage.threshold, pol.config.commit) == (0.7, 0.75)
+    pol = DecisionPolicy(DecisionConfig(), FS, has_rest=False)
+    assert (pol.stage.threshold, pol.config.commit, pol.span) == (0.6, 1.0, (0.5, 2.0))
