@@ -608,15 +608,14 @@ def _score_study(segs: list, threshold: float, queue: int, majority: float, shif
     """The study's per-trial accuracy of a threshold: the live decision stage over each held-out
     segment's left/right probabilities, and per trial the majority of its decisions in the
     labelled span (onset + ``shift`` to end + ``shift``: ``intentd evaluate``'s
-    ``decision_accuracy``, :func:`daemon.offline.outcomes.majority_verdict`); undecided = wrong."""
+    ``decision_accuracy``, :func:`daemon.offline.outcomes.majority_verdict`); undecided = wrong.
+    The stage runs in batch (:meth:`DecisionStage.labels`, equal to its live ``step``)."""
     from daemon.core.decision import SIDES, DecisionStage
     from daemon.offline.outcomes import majority_verdict
 
     n = correct = 0
     for t, p, trials, _, _ in segs:
-        stage = DecisionStage(threshold, queue, majority)
-        labels = [stage.step(row if np.isfinite(row[0]) else None).label for row in p[:, :2]]
-        codes = np.array([SIDES.index(lab) if lab in SIDES else -1 for lab in labels], np.int64)
+        codes = DecisionStage(threshold, queue, majority).labels(p[:, :2])
         for tr in trials:
             m = (t >= tr.onset + shift) & (t < tr.end + shift) & (codes >= 0)
             n += 1

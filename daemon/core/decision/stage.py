@@ -53,6 +53,31 @@ class DecisionStage:
         pl, pr = (None, None) if p is None else (float(p[0]), float(p[1]))
         return DecisionOutput(label, reason, pl, pr, n_left, n_right)
 
+    def labels(self, proba: np.ndarray) -> np.ndarray:
+        """:meth:`step` over the rows of ``proba`` (n, 2) at once, a row whose p_left is NaN
+        abstaining: the label codes (0 left, 1 right, -1 none) step would give, and the queue it
+        would leave. For the offline searches, which replay the stage over long sequences.
+
+        A row's label is the vote over the last ``queue`` accepted predictions up to it (the
+        queue's running counts, from a cumulative sum); an abstention answers none.
+        """
+        p = np.asarray(proba, dtype=np.float64)
+        valid = np.isfinite(p[:, 0])
+        accepted = np.zeros(len(p), dtype=bool)
+        accepted[valid] = np.max(p[valid], axis=1) > self.threshold
+        votes = np.concatenate([np.array(self._votes, dtype=np.int64),
+                                np.argmax(p[accepted], axis=1).astype(np.int64)])
+        ahead = np.concatenate([[0], np.cumsum(votes)])
+        newest = len(self._votes) + np.cumsum(accepted)  # votes counted up to each row
+        right = ahead[newest] - ahead[np.maximum(newest - self.q, 0)]
+        left = np.minimum(newest, self.q) - right
+        need = self.majority * self.q
+        codes = np.where(left > need, 0, np.where(right > need, 1, -1))
+        codes[~valid] = -1
+        self._votes.clear()
+        self._votes.extend(votes[-self.q:].tolist())
+        return codes
+
     def step(self, proba: np.ndarray | None, abstain: Reason | str | None = None) -> DecisionOutput:
         """One prediction (``proba`` = [p_left, p_right]) or one abstention with its reason."""
         if abstain is not None or proba is None:
