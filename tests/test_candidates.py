@@ -9,7 +9,7 @@ from daemon.config import parse_config
 from daemon.core.engine import StreamEngine
 from daemon.offline import candidates as cd
 from daemon.offline.training import train_selected
-from tests.tiny_model import SEARCH_CHANNELS, cued_run
+from tests.tiny_model import SEARCH_CHANNELS, cued_run, spy_on_windows
 
 FS = 160.0
 CHANNELS = SEARCH_CHANNELS
@@ -46,17 +46,10 @@ def test_pipeline_engine_runs_the_bank_and_validates_options():
 def test_selection_reads_only_the_training_recordings_and_finds_the_rhythm(monkeypatch):
     """Every covariance the selection and the final fit compute comes from the recordings
     passed in (the training runs): a held-out run cannot take part in any choice."""
-    train = [cued_run(seed=3), cued_run(seed=4)]
-    seen: set[str] = set()
-    real = cd.all_windows
-
-    def spy(recordings, engine, stride):
-        seen.update(r.source for r in recordings)
-        return real(recordings, engine, stride)
-
-    monkeypatch.setattr(cd, "all_windows", spy)
     import daemon.offline.search as search
-    monkeypatch.setattr(search, "all_windows", spy)
+
+    train = [cued_run(seed=3), cued_run(seed=4)]
+    seen = spy_on_windows(monkeypatch, cd, search)
     st = train_selected(train, parse_config({}, {}).engine, pipelines=(NARROW, WIDE))
     assert seen == {"synthetic:3", "synthetic:4"}
     sel = st.search

@@ -466,16 +466,9 @@ def test_every_choice_of_the_default_training_reads_only_its_training_runs(monke
     import daemon.offline.search as search_mod
     from daemon.datasets import Recording
     from daemon.offline.training import train_subject
+    from tests.tiny_model import spy_on_windows
 
-    seen: set[str] = set()
-    real = search_mod.all_windows
-
-    def spy(recordings, engine, stride):
-        seen.update(r.source for r in recordings)
-        return real(recordings, engine, stride)
-
-    monkeypatch.setattr(search_mod, "all_windows", spy)
-    monkeypatch.setattr(prior_mod, "all_windows", spy)
+    seen = spy_on_windows(monkeypatch, search_mod, prior_mod)
     train = calibration_runs()
     other = []
     for seed in (7, 8):

@@ -74,3 +74,20 @@ def cued_run(n_trials: int = 16, seed: int = 0) -> Recording:
 def tiny_model(kind: str = "svm", channels: tuple[str, ...] = CHANNELS) -> Model:
     engine = parse_config({"engine": {"features": {"train_stride": 8}, "classifier": {"kind": kind}}}, {}).engine
     return fit_model([synthetic(channels=channels)], engine, {"dataset": "synthetic-test"}).model
+
+
+def spy_on_windows(monkeypatch, *modules) -> set[str]:
+    """Make each module's ``all_windows`` (the offline tools' one way to compute windows) record
+    the sources of the recordings it reads, into the returned set."""
+    import daemon.offline.search as search
+
+    seen: set[str] = set()
+    real = search.all_windows
+
+    def spy(recordings, engine, stride):
+        seen.update(r.source for r in recordings)
+        return real(recordings, engine, stride)
+
+    for module in modules:
+        monkeypatch.setattr(module, "all_windows", spy)
+    return seen
