@@ -34,10 +34,7 @@ SAMPLE_FLOOR = {1: 0.63, 2: 0.65, 3: 0.60, 4: 0.75}
 # The default model has a rest stage and the evidence policy (issue 12): false directives per
 # minute of clean rest, measured 1.8 / 1.9 / 0.0 / 1.9 (docs/offline.md); 1.8 / 1.9 / 0.0 / 7.6
 # without the prior, and today's binary models (`--no-rest`, study policy) make 21.8 / 15.2 /
-# 7.3 / 24.8: a rest stage that stops working fails, and so does S004 without the prior. (The
-# per-trial majority `decision_accuracy` of the per-sample labels is printed, not asserted:
-# under the evidence policy the label stays `none` between commits, so it no longer measures
-# the directives; `directive_accuracy` does.)
+# 7.3 / 24.8: a rest stage that stops working fails, and so does S004 without the prior.
 FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 5.0}
 # Self-paced directive accuracy (first directive in the cue span names the cued side, over the 15
 # trials), measured 0.67 / 0.67 / 0.00 / 0.80 with the rest stage chosen by CV (for S001-S003 a
@@ -46,6 +43,11 @@ FALSE_CEILING = {1: 5.0, 2: 5.0, 3: 3.0, 4: 5.0}
 # 0.47 / 0.00 / 0.00 / 0.80, and on whole windows of those features 0.20 / 0.27 / 0.00 / 0.80:
 # both fail S001's or S002's floor. S003 makes no self-paced directive (no floor).
 DIRECTIVE_FLOOR = {1: 0.5, 2: 0.5, 4: 0.65}
+# Issue 14's floor: the study's per-trial `decision_accuracy` (threshold, queue and vote over the
+# live probabilities, the threshold chosen by CV), mean over the four subjects >= 0.80. Measured
+# 0.733 / 0.867 / 0.733 / 0.933 (mean 0.817); at the fixed threshold 0.6 it was 0.767, and two
+# trials fewer of 60 fail it.
+DECISION_MEAN_FLOOR = 0.80
 
 
 def intentd(*args: str) -> subprocess.CompletedProcess:
@@ -95,7 +97,7 @@ def start_in_background(items: list[pytest.Item]) -> dict[int, Future]:
         _POOL.append(pool)
         root = Path(tempfile.mkdtemp(prefix="intentd-acceptance-"))
         _ROOT.append(root)
-        for s in sorted({item.callspec.params["subject"] for item in items}):
+        for s in sorted({item.callspec.params["subject"] for item in items if hasattr(item, "callspec")}):
             if HAVE[s]:
                 (root / f"s{s}").mkdir()
                 _RUNS[s] = pool.submit(train_and_evaluate, s, root / f"s{s}", [])
@@ -148,3 +150,16 @@ def test_full_grid_exact_commands(subject: int, full_grid_runs) -> None:
     assert summary["false_directives_per_min"] <= FALSE_CEILING[subject]
     if subject in DIRECTIVE_FLOOR:
         assert summary["directive_accuracy"] >= DIRECTIVE_FLOOR[subject]
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+@pytest.mark.serial
+@pytest.mark.background
+def test_mean_decision_accuracy_meets_the_issue_floor(full_grid_runs) -> None:
+    """The four subjects' acceptance commands (above), their mean `decision_accuracy`."""
+    if not all(HAVE.values()) or sorted(full_grid_runs) != [1, 2, 3, 4]:
+        pytest.skip("needs the acceptance commands of S001-S004 (../shared/data absent or not selected)")
+    got = {s: full_grid_runs[s].result()["decision_accuracy"] for s in (1, 2, 3, 4)}
+    print(json.dumps(got))
+    assert sum(got.values()) / 4 >= DECISION_MEAN_FLOOR
