@@ -6,6 +6,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +17,18 @@ from daemon.bus import free_port, open_session
 from daemon.config import BusConfig
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Byte-compile the project once per session. The suite starts about a hundred intentd
+    processes; where PYTHONDONTWRITEBYTECODE is set (as on the CI machine) each of them would
+    compile it from source again (0.3 s each). Up-to-date files are skipped."""
+    if sys.dont_write_bytecode and not os.environ.get("PYTEST_XDIST_WORKER"):
+        import compileall
+
+        for package in ("daemon", "adapters"):
+            compileall.compile_dir(ROOT / package, quiet=1)
 
 
 def eegmmidb_available(subject: int = 1, runs: tuple[int, ...] = (3,)) -> bool:
