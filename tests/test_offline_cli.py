@@ -44,6 +44,7 @@ def test_train_then_evaluate_recordings(tmp_path: Path, capsys: pytest.CaptureFi
     # Outcome metrics (issue 12): a binary model gets the study policy; both modes report the keys.
     assert summary["mode"] == "self-paced" and summary["policy"] == "study"
     assert summary["n_trials"] == 12
+    assert summary["decision_stage"]["threshold"] == 0.6  # the delta in use: a binary model's is the default
     assert main(["evaluate", "--model", str(model), "--dataset", "recording", "--file", str(files[2]),
                  "--json", "--chunk", "32", "--mode", "cued"]) == 0
     cued = json.loads(capsys.readouterr().out)

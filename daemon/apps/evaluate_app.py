@@ -9,6 +9,7 @@ import sys
 from threadpoolctl import threadpool_limits
 
 from daemon.config.engine import DecisionConfig
+from daemon.core.decision import effective
 from daemon.core.model import load_model
 from daemon.datasets import concatenate
 from daemon.offline.evaluation import score, stream_run
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         "cue_span": {k: v for k, v in score(study, rec, (0.0, 0.0)).items()
                      if k in ("sample_accuracy", "decision_accuracy")},
         "published": score(published, rec, span),
-        "decision_stage": decision.model_dump(),
+        "decision_stage": effective(decision, model.engine.decision).model_dump(),  # the levels in use
     }
     if args.zenoh:
         from daemon.apps.zenoh_eval import stream_zenoh
