@@ -38,7 +38,7 @@ from threadpoolctl import threadpool_limits
 from daemon.config import parse_config
 from daemon.datasets import load_eegmmidb
 from daemon.offline.baselines import evaluate_baselines
-from daemon.offline.evaluation import score, stream_run
+from daemon.offline.evaluation import labelled_span, score, stream_run
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.prior import eegmmidb_sources
 from daemon.offline.training import train_selected, train_subject
@@ -68,8 +68,7 @@ def one_subject(subject: int, data: Path, rest: bool = True, select: str = "grid
         "self_paced": recording_outcomes(run.events(), test, OutcomeMode.SELF_PACED),
         "cued": recording_outcomes(stream_run(model, test, 16, cued).events(), test, OutcomeMode.CUED),
     }
-    lab = model.provenance["labelling"]
-    own = score(run.study, test, (lab["pre_s"], lab["post_s"]))
+    own = score(run.study, test, labelled_span(model))
     cue = score(run.study, test, (0.0, 0.0))
     if select == "pipelines":
         sel = model.provenance["selection"]

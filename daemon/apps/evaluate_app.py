@@ -12,7 +12,7 @@ from daemon.config.engine import DecisionConfig
 from daemon.core.decision import effective
 from daemon.core.model import load_model
 from daemon.datasets import concatenate
-from daemon.offline.evaluation import score, stream_run
+from daemon.offline.evaluation import labelled_span, score, stream_run
 from daemon.offline.inputs import add_data_arguments, describe, eprint, load_inputs, progress_bar
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 
@@ -40,8 +40,7 @@ def span_of(args: argparse.Namespace, model) -> tuple[float, float]:
     if args.span:
         pre, post = (float(v) for v in args.span.split(","))
         return pre, post
-    lab = model.provenance.get("labelling", {})
-    return float(lab.get("pre_s", 0.0)), float(lab.get("post_s", 0.0))
+    return labelled_span(model)
 
 
 def decision_of(args: argparse.Namespace, model) -> DecisionConfig:

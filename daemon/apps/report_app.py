@@ -28,7 +28,7 @@ from daemon.core.model import ArtifactError, Model, load_model, save_model
 from daemon.datasets import concatenate, load_eegmmidb
 from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
-from daemon.offline.evaluation import score, stream_full_speed, stream_run
+from daemon.offline.evaluation import labelled_span, score, stream_full_speed, stream_run
 from daemon.offline.inputs import data_path_of, describe, eprint, parse_runs, progress_bar
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.prior import eegmmidb_sources, prior_scores, prior_vectors
@@ -259,17 +259,15 @@ def shipped_outcomes(model: Model, rec, bar) -> tuple[dict, tuple | None]:
     """``intentd evaluate``'s figures of ``model`` on ``rec`` (sample accuracy on the cue span;
     the study's decision accuracy on the labelled span; per mode, directive accuracy and false
     directives per minute of clean rest), and, for a model with a rest stage, the recording's
-    live probabilities (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own streaming;
-    self-paced (models with a rest stage: the evidence policy), that policy replayed over those
+    live probabilities (:func:`analyses.stream_probabilities`). Cued, through ``evaluate``'s own
+    streaming; self-paced (models with a rest stage: the evidence policy), that policy replayed over those
     probabilities at the model's levels (the live policy's commits, ``tests/test_directives.py``)."""
     bar("test runs", 0, 2)
     run = stream_run(model, rec, decision=model.engine.decision.model_copy(update={"mode": Mode.CUED}))
     keys = ("directive_accuracy", "false_directives_per_min", "directive_latency_s_median")
     cued = recording_outcomes(run.events(), rec, OutcomeMode.CUED)
-    lab = model.provenance.get("labelling", {})
-    span = (float(lab.get("pre_s", 0.0)), float(lab.get("post_s", 0.0)))
     out = {"sample_accuracy": score(run.samples, rec, (0.0, 0.0))["sample_accuracy"],
-           "decision_accuracy": score(run.study, rec, span)["decision_accuracy"],
+           "decision_accuracy": score(run.study, rec, labelled_span(model))["decision_accuracy"],
            OutcomeMode.CUED.value: {k: cued[k] for k in keys}}
     streamed = None
     bar("test runs", 1, 2)

@@ -127,7 +127,6 @@ def stream_run(
     cues = sorted((e.onset, e.label) for e in recording.events if cue_kind(e.label) is not None)
     ratio = recording.sfreq / model.engine.dsp.sfreq
     s_seq, s_p, s_d, p_seq, p_p, p_d = [], [], [], [], [], []
-    n_study = 0
     n = recording.n_samples
     for a in range(0, n, chunk):
         b = min(n, a + chunk)
@@ -146,7 +145,6 @@ def stream_run(
         s_seq.append(pos)
         s_p.append(out.proba[:, 1])
         s_d.append(np.array([LABEL_CODE[o.label] for o in out.outputs]))
-        n_study += m  # the policy steps once per output: study[k] is the k-th output's label
         if out.decision is not None:
             d = out.decision
             p_seq.append(d.seq)
@@ -156,11 +154,18 @@ def stream_run(
             progress(b, n)
     samples = Trace(np.concatenate(s_seq), np.concatenate(s_p), np.concatenate(s_d)) if s_seq else Trace.empty()
     published = Trace(np.array(p_seq, np.int64), np.array(p_p, float), np.array(p_d, np.int64))
-    if len(study) != n_study:
-        raise RuntimeError(f"the study stage gave {len(study)} labels for {n_study} outputs")
+    if len(study) != len(samples.seq):  # the policy steps once per output: study[k] is output k's
+        raise RuntimeError(f"the study stage gave {len(study)} labels for {len(samples.seq)} outputs")
     study_codes = np.array([LABEL_CODE[label] for label in study], np.int64)
     return Streamed(samples, published, directives, session.engine.policy.policy,
                     Trace(samples.seq, samples.p_right, study_codes))
+
+
+def labelled_span(model: Model) -> tuple[float, float]:
+    """The scored span of each cue (pre_s, post_s) of ``model``'s training labelling, the span
+    its ``decision_accuracy`` is defined on; (0, 0), the cue span, without one."""
+    lab = model.provenance.get("labelling", {})
+    return float(lab.get("pre_s", 0.0)), float(lab.get("post_s", 0.0))
 
 
 def trial_verdicts(decision: np.ndarray, trial: np.ndarray, recording: Recording) -> list[tuple[int, int]]:
