@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 
 import numpy as np
 import pytest
 import zenoh
-from brainflow.board_shim import BoardIds, BoardShim
+from brainflow.board_shim import BoardIds, BoardShim, BrainFlowInputParams
 
 from adapters.sources.brainflow_source import (
+    OwnedBoard,
     board_id_from_text,
     board_layout,
     marker_label,
@@ -36,7 +38,7 @@ def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None
 
     def on(sample: zenoh.Sample) -> None:
         with lock:
-            got[str(sample.key_expr).rsplit("/", 1)[1]].append((time.time(), sample.payload.to_bytes()))
+            got.setdefault(str(sample.key_expr).rsplit("/", 1)[1], []).append((time.time(), sample.payload.to_bytes()))
 
     sub = dst.declare_subscriber("intentd/bf/*", on)
     stop, ready = threading.Event(), threading.Event()
@@ -66,6 +68,15 @@ def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None
     finally:
         stop.set()
         thread.join(20)
+        # The last chunk leaves as the bridge returns: let it arrive before unsubscribing
+        # (seen in CI: 500 of 501 samples).
+        deadline = time.monotonic() + 5.0
+        while "stats" in result and time.monotonic() < deadline:
+            with lock:
+                delivered = sum(decode_chunk(p).n_samples for _, p in got["eeg"])
+            if delivered >= result["stats"].samples:
+                break
+            time.sleep(0.02)
         sub.undeclare()
         dst.close()
         src.close()
@@ -94,6 +105,47 @@ def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None
     assert m.label == "right" and 0 <= m.seq < chunks[-1].seq + chunks[-1].n_samples
     k = m.seq // 25
     assert abs(m.t - (chunks[k].t0 + (m.seq - chunks[k].seq) / 250.0)) < 0.1
+
+
+def test_a_second_bridge_to_a_streaming_board_fails_and_leaves_it_streaming() -> None:
+    # BrainFlow has one session per board and parameters in a process: a second bridge, or a
+    # stale board object collected late, must not release the running bridge's board.
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(BusConfig(mode="router", listen=[ep], multicast_scouting=False))
+    src = open_session(BusConfig(mode="client", connect=[ep], multicast_scouting=False))
+    stop, ready = threading.Event(), threading.Event()
+    boards: list[BoardShim] = []
+    result: dict[str, object] = {}
+
+    def first() -> None:
+        try:
+            result["stats"] = run_brainflow_bridge(
+                src, "intentd", "bf1", SYNTH, stop=stop, ready=ready, on_board=boards.append
+            )
+        except BaseException as exc:  # surfaced in the main thread below
+            result["error"] = exc
+            ready.set()
+
+    thread = threading.Thread(target=first)
+    thread.start()
+    try:
+        assert ready.wait(20) and "error" not in result, result.get("error")
+        with pytest.raises(SourceError, match="already streaming in this process"):
+            run_brainflow_bridge(src, "intentd", "bf2", SYNTH, duration=0.5)
+        stale = OwnedBoard(SYNTH, BrainFlowInputParams())
+        assert stale.is_prepared() and not stale.owns_session  # BrainFlow's shared session
+        del stale
+        gc.collect()
+        assert boards[0].is_prepared() and boards[0].owns_session
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        thread.join(20)
+        src.close()
+        router.close()
+    assert "error" not in result, result.get("error")
+    assert result["stats"].samples > 0
+    assert not boards[0].is_prepared() and not boards[0].owns_session
 
 
 def test_board_descriptions_and_bad_inputs() -> None:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 from brainflow.board_shim import BoardIds, BoardShim, BrainFlowError, BrainFlowInputParams
+from brainflow.exit_codes import BrainFlowExitCodes
 
 from adapters.sources.bridge import Poll, run_bridge
 from adapters.sources.publisher import BridgeStats, SourceError, StreamPublisher, make_stream_info
@@ -35,6 +36,30 @@ class BoardLayout:
     eeg_names: list[str]
     timestamp_row: int
     marker_row: int | None
+
+
+class OwnedBoard(BoardShim):
+    """A ``BoardShim`` that releases only the session it prepared itself.
+
+    BrainFlow keeps one session per board id and connection parameters in the process, and a
+    ``BoardShim`` asks about and releases *that* session, whoever prepared it: a second bridge
+    to the same board (whose ``prepare_session`` fails) or a stale ``BoardShim`` collected late
+    would release the running bridge's board from under it (seen in CI: a failed test's board,
+    kept alive by its traceback, ended the next test's board).
+    """
+
+    def __init__(self, board_id: int, input_params: BrainFlowInputParams) -> None:
+        self.owns_session = False  # before BoardShim's __init__, which may raise
+        super().__init__(board_id, input_params)
+
+    def prepare_session(self) -> None:
+        super().prepare_session()
+        self.owns_session = True
+
+    def release_session(self) -> None:  # also what BoardShim.__del__ calls
+        if self.owns_session:
+            self.owns_session = False
+            super().release_session()
 
 
 def board_id_from_text(text: str) -> int:
@@ -148,13 +173,17 @@ def run_brainflow_bridge(
     """
     layout = board_layout(board_id)
     mapping = dict(marker_map) if marker_map is not None else {"1": "left", "2": "right", "3": "rest"}
-    board = BoardShim(board_id, params or BrainFlowInputParams())
+    board = OwnedBoard(board_id, params or BrainFlowInputParams())
     try:
         board.prepare_session()
         board.start_stream(45000)
     except BrainFlowError as exc:
-        if board.is_prepared():
-            board.release_session()
+        board.release_session()
+        if exc.exit_code == BrainFlowExitCodes.ANOTHER_BOARD_IS_CREATED_ERROR.value:
+            raise SourceError(
+                f"BrainFlow board {layout.name} with these connection parameters is already "
+                "streaming in this process (one bridge per board)"
+            ) from None
         raise SourceError(f"BrainFlow board {layout.name}: {exc}") from None
     waiting: list[tuple[str, float, int]] = []  # markers whose sample is not yet published
 
