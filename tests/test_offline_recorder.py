@@ -132,7 +132,9 @@ def test_mocap_through_the_recorder_gives_movement_events(endpoint: str, tmp_pat
 
 def test_chunks_and_markers_before_the_description_are_kept(endpoint: str, tmp_path: Path) -> None:
     """A source's first chunks can reach the recorder before its description (the reply to the
-    recorder's query may be the late one): they are held and written once it comes, from row 0."""
+    recorder's query may be the late one): they are held and written once it comes, from row 0.
+    A marker can overtake the chunk that holds its sample (seen in CI, sent after that chunk):
+    it is placed once the first chunk fixes row 0, whichever arrives first."""
     from daemon.offline.recorder import Recorder
     from daemon.wire import Marker, encode_chunk
     from daemon.wire.keys import eeg_key, info_key, markers_key
@@ -148,10 +150,14 @@ def test_chunks_and_markers_before_the_description_are_kept(endpoint: str, tmp_p
             assert time.monotonic() < deadline, "recorder never subscribed"
             time.sleep(0.01)
         eeg = np.random.default_rng(1).standard_normal((320, len(CHANNELS))).astype(np.float32)
-        for k in range(0, len(eeg), 32):  # no description anywhere yet: no publisher, no queryable
+        # No description anywhere yet (no publisher, no queryable), and the marker first.
+        src.put(markers_key("intentd", "early"), Marker(label="left", t=10.4, seq=1000 + 64).encode())
+        deadline = time.monotonic() + 20
+        while recorder.held < 1:
+            assert time.monotonic() < deadline, "the marker did not arrive"
+            time.sleep(0.01)
+        for k in range(0, len(eeg), 32):
             eeg_pub.put(encode_chunk(eeg[k : k + 32], 1000 + k, 10.0 + k / FS, info.desc_id, "float32"))
-            if k == 64:
-                src.put(markers_key("intentd", "early"), Marker(label="left", t=10.4, seq=1000 + 64).encode())
         deadline = time.monotonic() + 20
         while recorder.rejected + recorder.held < len(eeg) // 32 + 1:
             assert time.monotonic() < deadline, "the early messages did not arrive"

@@ -63,6 +63,9 @@ class Recorder:
         self.error: str | None = None  # why writing stopped (e.g. disk full); None while healthy
         self._base: int | None = None  # stream seq of row 0 (the first chunk recorded)
         self._held: deque[tuple[str, bytes]] = deque()  # eeg / markers awaiting the description
+        # Markers on a sample of a chunk not yet recorded: their row is known once the first
+        # chunk fixes row 0 (a marker can overtake the chunks, e.g. from another publisher).
+        self._unplaced: list[Marker] = []
         self._handlers = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
                           "mocap": self._on_mocap}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -143,6 +146,9 @@ class Recorder:
         seq = chunk.seq
         if self._base is None:
             self._base = seq  # recording starts mid-stream: row 0 = this chunk's first sample
+            unplaced, self._unplaced = self._unplaced, []
+            for m in unplaced:
+                self._write_marker(m)
         pos = seq - self._base
         if pos < self.samples:  # duplicate / late: keep what we have
             data = data[self.samples - pos:]
@@ -161,9 +167,18 @@ class Recorder:
             self._hold("markers", payload)
             return
         m = decode_json(payload, Marker)
+        if m.seq is not None and self._base is None:
+            if len(self._unplaced) == HOLD_MAX:
+                self._unplaced.pop(0)
+                self.rejected += 1
+            self._unplaced.append(m)
+        else:
+            self._write_marker(m)
+
+    def _write_marker(self, m: Marker) -> None:
         line = m.model_dump()
         if m.seq is not None:
-            line["seq"] = m.seq - (self._base or 0)
+            line["seq"] = m.seq - self._base  # a row of eeg.f32 (before row 0: outside it)
         self._file("markers.jsonl").write(json.dumps(line).encode() + b"\n")
         self.markers += 1
 
@@ -217,8 +232,9 @@ class Recorder:
         self._subs = []
         self._stop.set()
         self._thread.join()
-        self.rejected += len(self._held)  # never described: nothing to write them into
+        self.rejected += len(self._held) + len(self._unplaced)  # no row to write them at
         self._held.clear()
+        self._unplaced.clear()
         for f in self._files.values():
             try:
                 f.flush()
