@@ -7,8 +7,9 @@ import ctypes
 import ctypes.util
 import os
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -84,6 +85,24 @@ def query_replies(session, key: str, timeout: float = 10.0) -> list[bytes]:
         if time.monotonic() > deadline:
             raise AssertionError(f"no reply to a query on {key!r} within {timeout} s")
         time.sleep(0.05)
+
+
+def start_bridge(run: Callable[[], object], ready: threading.Event) -> tuple[threading.Thread, dict]:
+    """Run a blocking source bridge in a thread. ``result["stats"]`` is what it returned,
+    ``result["error"]`` what it raised; ``ready`` is set on an error too, so a test waiting for
+    the bridge sees the error at once instead of timing out."""
+    result: dict[str, object] = {}
+
+    def body() -> None:
+        try:
+            result["stats"] = run()
+        except BaseException as exc:  # surfaced by the test
+            result["error"] = exc
+            ready.set()
+
+    thread = threading.Thread(target=body)
+    thread.start()
+    return thread, result
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -22,7 +22,7 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-from tests.conftest import free_port, query_replies
+from tests.conftest import free_port, query_replies, start_bridge
 
 SYNTH = int(BoardIds.SYNTHETIC_BOARD.value)
 
@@ -44,20 +44,10 @@ def test_synthetic_board_to_zenoh_at_250_hz_with_names_seq_and_markers() -> None
     stop, ready = threading.Event(), threading.Event()
     boards: list[BoardShim] = []
     pubs: list[StreamPublisher] = []
-    result: dict[str, object] = {}
-
-    def bridge() -> None:
-        try:
-            result["stats"] = run_brainflow_bridge(
-                src, "intentd", "bf", SYNTH, chunk=25, stop=stop, ready=ready,
-                on_board=boards.append, on_publisher=pubs.append,
-            )
-        except BaseException as exc:  # surfaced in the main thread below
-            result["error"] = exc
-            ready.set()
-
-    thread = threading.Thread(target=bridge)
-    thread.start()
+    thread, result = start_bridge(lambda: run_brainflow_bridge(
+        src, "intentd", "bf", SYNTH, chunk=25, stop=stop, ready=ready,
+        on_board=boards.append, on_publisher=pubs.append,
+    ), ready)
     try:
         assert ready.wait(20) and "error" not in result, result.get("error")
         (reply,) = query_replies(dst, "intentd/bf/info")
@@ -115,19 +105,9 @@ def test_a_second_bridge_to_a_streaming_board_fails_and_leaves_it_streaming() ->
     src = open_session(BusConfig(mode="client", connect=[ep], multicast_scouting=False))
     stop, ready = threading.Event(), threading.Event()
     boards: list[BoardShim] = []
-    result: dict[str, object] = {}
-
-    def first() -> None:
-        try:
-            result["stats"] = run_brainflow_bridge(
-                src, "intentd", "bf1", SYNTH, stop=stop, ready=ready, on_board=boards.append
-            )
-        except BaseException as exc:  # surfaced in the main thread below
-            result["error"] = exc
-            ready.set()
-
-    thread = threading.Thread(target=first)
-    thread.start()
+    thread, result = start_bridge(lambda: run_brainflow_bridge(
+        src, "intentd", "bf1", SYNTH, stop=stop, ready=ready, on_board=boards.append
+    ), ready)
     try:
         assert ready.wait(20) and "error" not in result, result.get("error")
         with pytest.raises(SourceError, match="already streaming in this process"):

@@ -16,7 +16,7 @@ from adapters.sources.publisher import SourceError, StreamPublisher
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.wire import Marker, StreamInfo, decode_chunk, decode_json
-from tests.conftest import query_replies
+from tests.conftest import query_replies, start_bridge
 
 FS = 250.0
 EEG = ["C3", "Cz", "C4", "Pz"]
@@ -54,20 +54,10 @@ def test_lsl_outlet_to_zenoh_delivers_every_sample_with_names_rate_and_markers(e
     sub = dst.declare_subscriber("intentd/lsl1/*", on)
     stop, ready = threading.Event(), threading.Event()
     pubs: list[StreamPublisher] = []
-    result: dict[str, object] = {}
-
-    def bridge() -> None:
-        try:
-            result["stats"] = run_lsl_bridge(
-                src, "intentd", "lsl1", eeg_info, mk_info, chunk=10, stop=stop, ready=ready,
-                marker_map={"L": "left"}, on_publisher=pubs.append,
-            )
-        except BaseException as exc:  # surfaced in the main thread below
-            result["error"] = exc
-            ready.set()
-
-    thread = threading.Thread(target=bridge)
-    thread.start()
+    thread, result = start_bridge(lambda: run_lsl_bridge(
+        src, "intentd", "lsl1", eeg_info, mk_info, chunk=10, stop=stop, ready=ready,
+        marker_map={"L": "left"}, on_publisher=pubs.append,
+    ), ready)
     try:
         assert ready.wait(15) and "error" not in result, result.get("error")
         deadline = time.monotonic() + 10
