@@ -65,7 +65,7 @@ class Recorder:
         self._held: deque[tuple[str, bytes]] = deque()  # eeg / markers awaiting the description
         # Markers on a sample of a chunk not yet recorded: their row is known once the first
         # chunk fixes row 0 (a marker can overtake the chunks, e.g. from another publisher).
-        self._unplaced: list[Marker] = []
+        self._unplaced: deque[Marker] = deque()
         self._handlers = {"info": self._on_info, "eeg": self._on_eeg, "markers": self._on_marker,
                           "mocap": self._on_mocap}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -129,10 +129,15 @@ class Recorder:
         then (its reply may be what is late)."""
         if len(self._held) % 64 == 0:
             self._session.get(info_key(self._prefix, self.stream), self._reply)
-        if len(self._held) == HOLD_MAX:
-            self._held.popleft()
+        self._keep(self._held, (kind, payload))
+
+    def _keep(self, waiting: deque, item) -> None:
+        """Append to a queue of messages waiting for their place, dropping (and counting in
+        ``rejected``) the oldest beyond :data:`HOLD_MAX`."""
+        if len(waiting) == HOLD_MAX:
+            waiting.popleft()
             self.rejected += 1
-        self._held.append((kind, payload))
+        waiting.append(item)
 
     def _on_eeg(self, payload: bytes) -> None:
         if self.info is None:
@@ -146,7 +151,7 @@ class Recorder:
         seq = chunk.seq
         if self._base is None:
             self._base = seq  # recording starts mid-stream: row 0 = this chunk's first sample
-            unplaced, self._unplaced = self._unplaced, []
+            unplaced, self._unplaced = self._unplaced, deque()
             for m in unplaced:
                 self._write_marker(m)
         pos = seq - self._base
@@ -168,10 +173,7 @@ class Recorder:
             return
         m = decode_json(payload, Marker)
         if m.seq is not None and self._base is None:
-            if len(self._unplaced) == HOLD_MAX:
-                self._unplaced.pop(0)
-                self.rejected += 1
-            self._unplaced.append(m)
+            self._keep(self._unplaced, m)
         else:
             self._write_marker(m)
 
