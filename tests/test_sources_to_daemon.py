@@ -13,6 +13,7 @@ from adapters.sources.brainflow_source import board_layout, run_brainflow_bridge
 from adapters.sources.lsl import resolve_stream, run_lsl_bridge
 from daemon.bus import open_session
 from daemon.core.model import save_model
+from tests.conftest import start_bridge
 from tests.service_fixtures import Collector, client_bus, running_system
 from tests.tiny_model import CHANNELS, tiny_model
 
@@ -33,20 +34,10 @@ async def run_bridge_into_daemon(tmp_path, stream, bridge_fn, push=None, seconds
         decisions = Collector(client, f"intentd/{stream}/decision", asyncio.get_running_loop())
         src = open_session(client_bus(port))
         stop, ready = threading.Event(), threading.Event()
-        errors = []
-
-        def bridge():
-            try:
-                bridge_fn(src, stop, ready)
-            except BaseException as exc:  # surfaced below
-                errors.append(exc)
-                ready.set()
-
-        thread = threading.Thread(target=bridge)
-        thread.start()
+        thread, result = start_bridge(lambda: bridge_fn(src, stop, ready), ready)
         try:
             await asyncio.get_running_loop().run_in_executor(None, ready.wait, 20)
-            assert not errors, errors
+            assert "error" not in result, result.get("error")
             if push is not None:
                 await asyncio.get_running_loop().run_in_executor(None, push, seconds)
             else:
@@ -56,7 +47,7 @@ async def run_bridge_into_daemon(tmp_path, stream, bridge_fn, push=None, seconds
             stop.set()
             await asyncio.get_running_loop().run_in_executor(None, thread.join, 15)
             src.close()
-        assert not errors, errors
+        assert "error" not in result, result.get("error")
         sess = svc.streams[stream].session
         status = sess.status(time.time())
         decisions.close()
