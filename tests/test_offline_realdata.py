@@ -22,7 +22,9 @@ from pathlib import Path
 import pytest
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file() for s in (1, 2, 3, 4)}
+ACCEPTANCE_SUBJECTS = (1, 2, 3, 4)
+HAVE = {s: (DATA / f"MNE-eegbci-data/files/eegmmidb/1.0.0/S{s:03d}/S{s:03d}R11.edf").is_file()
+        for s in ACCEPTANCE_SUBJECTS}
 
 
 # Run 11 of each subject, chance 0.5. Measured 2026-12-18 (this test prints them), the default
@@ -65,13 +67,18 @@ def intentd(*args: str) -> subprocess.CompletedProcess:
 
 def train_and_evaluate(subject: int, tmp_path: Path, grid: list[str]) -> dict:
     model = tmp_path / f"s{subject}.npz"
+    # The prior of the floors below: the other subjects of S001-S004, named, so that the
+    # acceptance measures the same training however many subjects the data folder holds (the
+    # default, `auto`, takes every other subject there: tests/test_prior.py).
+    others = [s for s in ACCEPTANCE_SUBJECTS if HAVE[s] and s != subject]
     t = intentd("train", "--dataset", "eegmmidb", "--subject", str(subject), "--runs", "3,7",
-                "--data-path", str(DATA), "--out", str(model), *grid)
+                "--data-path", str(DATA), "--out", str(model), "--prior-subjects", ",".join(map(str, others)),
+                *grid)
     assert t.returncode == 0, t.stderr
     assert model.is_file() and Path(str(model) + ".report.json").is_file()
-    # the prior's candidates are the other subjects of the data path, never this one
+    # the prior's candidates are the named subjects, never this one
     prior = json.loads(Path(str(model) + ".report.json").read_text())["prior_cv"]
-    assert prior["subjects"] == [f"S{s:03d}" for s in (1, 2, 3, 4) if HAVE[s] and s != subject]
+    assert prior["subjects"] == [f"S{s:03d}" for s in others]
     zenoh = ["--zenoh", "--speed", "40"] if subject == ZENOH_SUBJECT else []
     e = intentd("evaluate", "--model", str(model), "--dataset", "eegmmidb", "--subject", str(subject),
                 "--runs", "11", "--data-path", str(DATA), "--json", *zenoh)

@@ -121,14 +121,14 @@ def test_training_table_gives_the_models_choices_and_its_live_figures(tmp_path: 
 @pytest.mark.skipif(not (DATA / "MNE-eegbci-data/files/eegmmidb/1.0.0/S001/S001R11.edf").is_file(),
                     reason="../shared/data absent")
 def test_report_on_real_data(tmp_path: Path) -> None:
-    """`intentd report --models` on a model `intentd train` wrote (a one-point grid, the prior
-    chosen by CV, no rest stage, to keep it short: training_table's two-stage figures are checked
+    """`intentd report --models` on a model `intentd train` wrote (a one-point grid, the prior of
+    S002-S004 chosen by CV, no rest stage, to keep it short: training_table's two-stage figures are checked
     above): every table and figure of a binary model, and what its training chose."""
     models = tmp_path / "models"
     train = subprocess.run([sys.executable, "-m", "daemon", "train", "--subject", "1", "--runs", "3,7", "--data-path",
                             str(DATA), "--out", str(models / "S001.npz"), "--channel-sets", "sensorimotor",
                             "--windows", "320", "--bands", "8-30", "--shifts", "0.5", "--C", "1", "--gammas", "0.3",
-                            "--no-rest"], capture_output=True, text=True, timeout=3000)
+                            "--no-rest", "--prior-subjects", "2,3,4"], capture_output=True, text=True, timeout=3000)
     assert train.returncode == 0, train.stderr
     out = tmp_path / "report"
     proc = subprocess.run([sys.executable, "-m", "daemon", "report", "--subjects", "1", "--data-path", str(DATA),
@@ -153,7 +153,7 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     assert training["model"] == str(models / "S001.npz")
     assert training["model_id"] == json.loads((models / "S001.npz.report.json").read_text())["model_id"]
     assert (training["search"]["channels"], training["search"]["window"]) == ("sensorimotor", 320)
-    assert "S001" not in training["prior_subjects"] and len(training["prior_subjects"]) >= 1
+    assert training["prior_subjects"] == ["S002", "S003", "S004"]
     prior = training["prior"]
     assert [(q["weight"], q["C"]) for q in prior] == [(w, c) for w in (None, 1.0, 3.0) for c in (0.1, 1.0, 10.0)]
     assert sum(q["chosen"] for q in prior) == 1
