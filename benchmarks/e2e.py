@@ -1,6 +1,7 @@
-"""End-to-end over loopback Zenoh: publish -> decision latency, and how many 64-channel 160 Hz
-streams one daemon sustains with zero dropped samples, for intentd's engine and for the
-straightforward per-sample implementation, side by side in one run.
+"""End-to-end over loopback Zenoh: publish -> decision latency, and how many 160 Hz streams
+(64 channels, or the channels of ``--model``) one daemon sustains with zero dropped samples,
+for intentd's engine and for the straightforward per-sample implementation, side by side in
+one run. A run in which nothing is decided exits non-zero.
 
 A router runs in this process; the daemon runs in a child process (``--role daemon``) as it
 would in production; this process publishes N streams in real time (chunks of 16 samples,
@@ -45,29 +46,38 @@ SHARED = ROOT.parent / "shared" / "data"
 
 
 class BaselineEngine(StreamEngine):
-    """The straightforward live path: per sample, the covariance of the whole window from
-    scratch, a fresh tangent projection (P^-1/2 recomputed, as pyriemann's transform does) and
-    the classifier on a batch of one. Same DSP and decision stage, same outputs."""
+    """The straightforward live path: per sample, the covariance of each branch's whole window
+    from scratch, a fresh tangent projection per branch (P^-1/2 recomputed, as pyriemann's
+    transform does) and the classifier (both stages of a model with a rest stage) on a batch of
+    one. Same DSP and decision policy, same outputs."""
 
     def process(self, x, t0=None):  # noqa: ARG002 - same signature as the live engine
-        from daemon.core.engine import ChunkResult
+        from daemon.core.engine import ChunkResult, Reason, is_bank
+        from daemon.core.features.filterbank import branch_sources
 
         x = np.asarray(x, dtype=np.float64)
-        y = self.chain.process(x)
-        ring = getattr(self, "_ring", np.zeros((0, self.model.n_channels)))
-        w = self.engine.features.window
+        y = self.chain.process(x)  # (m, n) or, with a filter bank, (m, n_bands, n)
+        bank = is_bank(self.engine)
+        windows = [w for _, w in self.engine.branches]
+        sources = branch_sources(self.engine.dsp.bands, self.engine.branches) if bank else [None]
+        refs = self.model.reference if bank else [self.model.reference]
+        ring = getattr(self, "_ring", np.zeros((0, *y.shape[1:])))
         proba, decisions = [], []
-        for row in y:
-            ring = np.concatenate([ring, row[None]])[-w:]
-            if len(ring) < w:
-                decisions.append(self.stage.step(None, "warmup"))
+        for i, row in enumerate(y):
+            ring = np.concatenate([ring, row[None]])[-max(windows):]
+            if len(ring) < max(windows):
+                decisions.append(self.policy.step(None, 0.0, Reason.WARMUP, i, 0.0)[0])
                 proba.append([np.nan, np.nan])
                 continue
-            cov = regularized(window_covariance(ring)[None], self.engine)
-            t, _ = TangentSpace(self.model.reference).transform(cov)
-            p = self.evaluator.predict_proba(t)[0]
-            decisions.append(self.stage.step(p))
-            proba.append(p)
+            parts = []
+            for w, src, ref in zip(windows, sources, refs, strict=True):
+                r = ring[-w:] if src is None else ring[-w:, src]
+                cov = regularized(window_covariance(r)[None], self.engine)
+                parts.append(TangentSpace(ref).transform(cov)[0])
+            p = self.evaluator.predict_proba(np.concatenate(parts, axis=1))[0]
+            p_rest = float(p[2]) if self.has_rest else 0.0
+            decisions.append(self.policy.step(p[:2], p_rest, None, i, 0.0)[0])
+            proba.append(p[:2])
         self._ring = ring
         return ChunkResult(np.asarray(proba).reshape(-1, 2), decisions, np.arange(len(x)))
 
@@ -111,7 +121,9 @@ def daemon_main(args) -> int:
     return asyncio.run(svc.run(install_signals=True))
 
 
-async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, channels, chunk: int) -> dict:
+async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, channels, chunk: int,
+                    warm_s: float) -> dict:
+    """Stream ``warm_s`` (the window filling: ``warmup`` decisions) plus ``seconds`` measured."""
     loop = asyncio.get_running_loop()
     recv: dict[str, list[tuple[float, dict]]] = {}
     status: dict[str, dict] = {}
@@ -134,7 +146,7 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
         client.put(f"intentd/{name}/info", json.dumps(desc).encode())
     pubs = {name: client.declare_publisher(f"intentd/{name}/eeg") for name in names}
     await asyncio.sleep(0.5)
-    n_chunks = int(seconds * SFREQ / chunk)
+    n_chunks = int((warm_s + seconds) * SFREQ / chunk)
     sent_at: dict[tuple[str, int], float] = {}
     start = time.monotonic() + 0.1
     for k in range(n_chunks):
@@ -148,8 +160,9 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
             sent_at[(name, seq + chunk - 1)] = t_now
             pubs[name].put(payload)
     await asyncio.sleep(1.5)  # drain
+    # Latency of full-window decisions only: a warmup decision skips the classifier.
     lat = [t - sent_at[(name, d["seq"])] for name in names for t, d in recv.get(name, [])
-           if (name, d["seq"]) in sent_at]
+           if (name, d["seq"]) in sent_at and d["reason"] != "warmup"]
     got = sum(len(recv.get(name, [])) for name in names)
     reasons: dict[str, int] = {}
     for name in names:
@@ -166,6 +179,7 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
         "streams": n_streams,
         "chunks_expected": n_chunks * n_streams,
         "decisions": got,
+        "decisions_full_window": len(lat),
         "samples_dropped": dropped + rejected * chunk,
         "dropped_by_reason": reasons,
         "errors": sorted({e for name in names if (e := status.get(name, {}).get("error"))}),
@@ -175,7 +189,7 @@ async def run_level(client, n_streams: int, seconds: float, data: np.ndarray, ch
 
 
 async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_latency_ms, workers,
-                chunk=CHUNK, fast=False):
+                chunk=CHUNK, fast=False, warm_s=3.0):
     cmd = [sys.executable, __file__, "--role", "daemon", "--config", str(cfg_path)]
     if baseline:
         cmd.append("--baseline")
@@ -203,9 +217,9 @@ async def sweep(port, cfg_path, baseline, levels, seconds, data, channels, max_l
             await asyncio.sleep(0.05)
         await asyncio.sleep(0.5)
         for n in levels:
-            row = await run_level(client, n, seconds, data, channels, chunk)
+            row = await run_level(client, n, seconds, data, channels, chunk, warm_s)
             row["sustained"] = (row["samples_dropped"] == 0 and row["decisions"] == row["chunks_expected"]
-                                and row["latency_ms_p99"] <= max_latency_ms)
+                                and row["decisions_full_window"] > 0 and row["latency_ms_p99"] <= max_latency_ms)
             rows.append(row)
             print(json.dumps({"engine": "baseline" if baseline else "intentd", **row}), file=sys.stderr)
             if not row["sustained"]:
@@ -234,7 +248,7 @@ def main() -> int:
     ap.add_argument("--latency-chunk", type=int, default=4, help="chunk size of the latency run")
     ap.add_argument("--train-stride", type=int, default=4,
                     help="train on every N-th window (subject 1: 4 gives 996 SVs, 8 gives 897)")
-    ap.add_argument("--model", help="serve this 64-channel artifact instead of training one")
+    ap.add_argument("--model", help="serve this artifact instead of training one (the streams carry its channels)")
     ap.add_argument("--fast-mode", action="store_true", help="run intentd with service.fast_mode")
     args = ap.parse_args()
     if args.role == "daemon":
@@ -258,22 +272,28 @@ def main() -> int:
                "service": {"model_dir": str(tmpd), "default_model": str(model_path),
                            "log_level": "warning", "stale_after_s": 5.0, "close_after_s": 3.0}}
         (tmpd / "config.yaml").write_text(yaml.safe_dump(cfg))
-        rng = np.random.default_rng(1)
-        data = (rng.standard_normal((1600, 64)) * 20).astype(np.float32)
+        # The stream carries exactly the model's channels, by the model's names (an artifact of
+        # `intentd train` keeps a region of the montage, e.g. 21 EEGMMIDB channels).
         channels = list(model.channels)
+        rng = np.random.default_rng(1)
+        data = (rng.standard_normal((1600, len(channels))) * 20).astype(np.float32)
         cfg_path = tmpd / "config.yaml"
+        # Every level first fills the longest window (warmup decisions, not timed).
+        warm = max(w for _, w in model.engine.branches) / model.engine.dsp.sfreq + 0.25
         lat_best, rows = asyncio.run(sweep(port, cfg_path, False, args.levels, args.seconds, data,
-                                           channels, args.max_latency_ms, args.workers, fast=args.fast_mode))
+                                           channels, args.max_latency_ms, args.workers, fast=args.fast_mode,
+                                           warm_s=warm))
         base_best, base_rows = asyncio.run(sweep(port, cfg_path, True, args.baseline_levels,
-                                                 args.seconds, data, channels, args.max_latency_ms, args.workers))
+                                                 args.seconds, data, channels, args.max_latency_ms, args.workers,
+                                                 warm_s=warm))
         # Latency of one stream with small chunks (what a low-latency publisher would send),
         # with 1 worker and with --workers workers.
         latency = []
         for workers in sorted({1, args.workers}):
             _, small = asyncio.run(sweep(port, cfg_path, False, [1], args.seconds, data, channels,
-                                         args.max_latency_ms, workers, args.latency_chunk, args.fast_mode))
+                                         args.max_latency_ms, workers, args.latency_chunk, args.fast_mode, warm))
             _, small_base = asyncio.run(sweep(port, cfg_path, True, [1], args.seconds, data, channels,
-                                              args.max_latency_ms, workers, args.latency_chunk))
+                                              args.max_latency_ms, workers, args.latency_chunk, warm_s=warm))
             latency.append({"workers": workers, "latency_ms_p50": small[0]["latency_ms_p50"],
                             "latency_ms_p99": small[0]["latency_ms_p99"],
                             "baseline_latency_ms_p50": small_base[0]["latency_ms_p50"],
@@ -282,11 +302,18 @@ def main() -> int:
     router.close()
     print(json.dumps({
         "benchmark": "e2e",
-        "channels": 64,
+        "channels": model.n_channels,
+        "model": str(args.model) if args.model else "trained here",
+        "branches": len(model.engine.branches),
+        "rest_stage": model.rest is not None,
         "support_vectors": int(model.params["support_vectors"].shape[0]),
+        "support_vectors_rest_stage": int(model.rest.params["support_vectors"].shape[0])
+        if model.rest is not None and "support_vectors" in model.rest.params else 0,
         "workers": args.workers,
         "fast_mode": args.fast_mode,
         "latency_chunk": args.latency_chunk,
+        "warmup_s_per_level": round(warm, 3),
+        "measured_s_per_level": args.seconds,
         "latency_ms_p50": main_lat["latency_ms_p50"],
         "latency_ms_p99": main_lat["latency_ms_p99"],
         "baseline_latency_ms_p50": main_lat["baseline_latency_ms_p50"],
@@ -300,7 +327,14 @@ def main() -> int:
         "levels": rows,
         "baseline_levels": base_rows,
     }, indent=2))
-    return 0
+    # A run that decided nothing (no level sustained, or a latency run without a decision) is a
+    # failure, not a figure: say why and exit non-zero.
+    failed = [f"no level sustained (first: {rows[0]})"] if lat_best == 0 else []
+    failed += [f"{r['workers']} worker(s): no latency measured" for r in latency
+               if not np.isfinite([r["latency_ms_p50"], r["latency_ms_p99"]]).all()]
+    for msg in failed:
+        print(f"e2e: {msg}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 
 import numpy as np
@@ -22,7 +23,7 @@ from adapters.robot.sim import RobotSim
 from daemon.config import load_config
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sides", default="left,right")
     parser.add_argument("--config", default=None)
@@ -61,7 +62,14 @@ def main() -> None:
             }
         )
     )
+    # A run that delivered nothing measured a broken loop, not a tick: fail loudly.
+    undelivered = [(f["side"], f["outcome"]) for f in summary["fetches"] if f["outcome"] != "delivered"]
+    if not costs or len(summary["fetches"]) != len(sides) or undelivered:
+        print(f"robot: {len(summary['fetches'])} of {len(sides)} fetches ran; not delivered: {undelivered}",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -262,10 +262,23 @@ def bench_model(path: str, seconds: float, chunk: int, seed: int, stream_channel
         "live_us_p50": pct(live_t, 50), "live_us_p99": pct(live_t, 99),
         "fast_us_p50": pct(fast_t, 50), "fast_us_p99": pct(fast_t, 99),
         "streams_per_core_live": 1e6 / (pct(live_t, 50) * 160),
+        "predictions_live": live.counters.predictions,
+        "predictions_fast": fast.counters.predictions,
     }
 
 
-def main() -> None:
+def failures(rows: list[dict]) -> list[str]:
+    """Why a run measured nothing: a model that predicted nothing (every window abstained) or a
+    timing that is not a number."""
+    out = []
+    for r in rows:
+        out += [f"{r['model']}: {k} = {r[k]}" for k in ("predictions_live", "predictions_fast") if r.get(k) == 0]
+        out += [f"{r.get('model')}: {k} = {v}" for k, v in r.items()
+                if k.endswith(("_p50", "_p99")) and not np.isfinite(v)]
+    return out
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=6.0, help="streamed seconds per channel count")
     ap.add_argument("--chunk", type=int, default=16, help="samples per chunk on the live path")
@@ -281,8 +294,9 @@ def main() -> None:
         # live and fast paths are timed, on its channels picked from a 64-channel stream.
         with threadpool_limits(1):
             row = bench_model(args.model, args.seconds, args.chunk, args.seed)
-        print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": [row]}, indent=2))
-        return
+        rows = [row]
+        print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": rows}, indent=2))
+        return report(rows)
     with threadpool_limits(1):
         if args.model:
             rows = [bench(0, 0, args.seconds, args.chunk, args.seed, args.model, args.eig_refresh_every)]
@@ -290,7 +304,14 @@ def main() -> None:
             rows = [bench(n, args.support_vectors, args.seconds, args.chunk, args.seed, None, args.eig_refresh_every)
                     for n in args.channels]
     print(json.dumps({"benchmark": "tick", "blas_threads": 1, "workers": 1, "rows": rows}, indent=2))
+    return report(rows)
+
+
+def report(rows: list[dict]) -> int:
+    for msg in failures(rows):
+        print(f"tick: {msg}", file=sys.stderr)
+    return 1 if failures(rows) else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

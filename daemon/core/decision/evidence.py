@@ -29,8 +29,12 @@ from daemon.core.decision.vocab import SIDES, Reason, Side
 Q_MIN = 1e-3  # log-odds bounded to +-6.9 nats: one overconfident window cannot commit alone
 
 
-def logit(p: np.ndarray | float) -> np.ndarray:
-    """log(p / (1 - p)) with p clipped to [Q_MIN, 1 - Q_MIN]."""
+def logit(p: np.ndarray | float) -> np.ndarray | float:
+    """log(p / (1 - p)) with p clipped to [Q_MIN, 1 - Q_MIN] (a float for a float: the live
+    path calls it three times per sample, where numpy's scalar overhead was most of its cost)."""
+    if isinstance(p, float):
+        q = min(max(p, Q_MIN), 1.0 - Q_MIN)
+        return math.log(q) - math.log1p(-q)
     q = np.clip(np.asarray(p, dtype=np.float64), Q_MIN, 1.0 - Q_MIN)
     return np.log(q) - np.log1p(-q)
 
