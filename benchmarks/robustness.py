@@ -1,7 +1,7 @@
-"""Issue 8: decision accuracy and abstention with and without the potato and re-centring.
+"""Decision accuracy and abstention with and without the potato and re-centring.
 
-    python benchmarks/robustness.py [--data ../shared/data] [--subjects 1,2,3,4] [--jobs 2]
-                                    [--pipeline search|fixed]
+    python benchmarks/robustness.py [--data ../shared/data] [--subjects all|1,2,3,4] [--jobs 2]
+                                    [--pipeline search|fixed] [--no-prior]
 
 Prints JSON. Per subject, through the live engine (``StreamEngine.process`` in 32-sample
 chunks, the daemon's path), for each protocol and each of four settings (``off``, ``potato``,
@@ -20,16 +20,22 @@ trial's cue is on (onset to end, a tie going to the last) vs the trial's label; 
 any decision counts as wrong, and the fraction of such trials is reported as ``abstain``.
 Training (per subject, on the training runs only):
 
-- ``search`` (default): the model ``intentd train`` ships, ``daemon.offline.training.train_subject``
-  (issue-5 grid search over channel set x window x band x label shift x C x gamma with
-  trial-block CV, then the final fit); the test run is cut to the model's channels;
+- ``search`` (default): the model ``intentd train`` ships with its default settings,
+  ``daemon.offline.training.train_subject`` (grid search over channel set x window x band x
+  label shift x C x gamma with trial-block CV, the rest stage and its branch, the decision
+  levels, then the final fit), with the cross-subject prior of up to 8 other subjects' same
+  runs under ``--data`` as ``intentd train`` weighs it (``--no-prior``: none); the test run is
+  cut to the model's channels;
 - ``fixed``: one pipeline for every subject, ``fit_model`` on cue labels (cue onset to end)
-  with the issue-5 calibration blocks, default engine configuration, ``train_stride`` 16.
+  with the calibration blocks, default engine configuration, ``train_stride`` 16.
 
 ``mean``: over subjects (``shift`` over both directions too), each
 ``{"off": accuracy, "on": accuracy (both methods), "abstain_on": rate, ...}`` with
 ``paired_on_vs_off``: trials only one of the two gets right, and the sign-test p-value.
-``--artifact-every S`` sets the injection rate (default one every 6 +- 1 s).
+``table``: per subject and protocol, off / on (``shift``: the mean of both directions).
+``targets``: the four comparisons the methods are held to (artifacts on >= within on - 0.01;
+shift on >= off; no subject's shift lowered by more than 3 points; within on >= off), each
+with its figures. ``--artifact-every S`` sets the injection rate (default one every 6 +- 1 s).
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ sys.path.insert(0, str(ROOT))
 
 SETTINGS = ("off", "potato", "recentering", "both")
 CHUNK = 32
+RUNS = (3, 4, 7, 8, 11, 12)
 
 
 def trial_outcomes(labels, rec) -> tuple[list[int], int]:
@@ -73,10 +80,10 @@ def run_engine(model, data: np.ndarray, sfreq: float, setting: str):
     for i in range(0, len(data), CHUNK):
         eng.process(data[i : i + CHUNK])
     info = {"artifact_windows": int(eng.counters.abstained.get("artifact", 0))}
-    if eng.live is not None and eng.live.recentering is not None:
-        info["reference_moved"] = round(
-            float(eng.live.recentering.distance_to(model.reference)), 4
-        )
+    if eng.live is not None and eng.live.recenterings:
+        refs = model.reference if model.reference.ndim == 3 else model.reference[None]
+        info["reference_moved"] = [round(float(rc.distance_to(r)), 4)  # per branch
+                                   for rc, r in zip(eng.live.recenterings, refs, strict=True)]
     return study, info
 
 
@@ -98,13 +105,14 @@ def evaluate(model, rec, data: np.ndarray) -> dict:
     return out
 
 
-def subject_report(args: tuple[int, str, str, float]) -> dict:
-    subject, data_path, pipeline, every_s = args
+def subject_report(args: tuple[int, str, str, float, bool]) -> dict:
+    subject, data_path, pipeline, every_s, with_prior = args
     from threadpoolctl import threadpool_limits
 
     from daemon.config import parse_config
     from daemon.datasets import load_eegmmidb
     from daemon.offline.inject import inject
+    from daemon.offline.prior import eegmmidb_sources
     from daemon.offline.training import (
         calibration_blocks,
         fit_model,
@@ -113,12 +121,14 @@ def subject_report(args: tuple[int, str, str, float]) -> dict:
     )
 
     t0 = time.perf_counter()
-    engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine
     with threadpool_limits(1):
-        runs = {r: load_eegmmidb(subject, [r], data_path)[0] for r in (3, 4, 7, 8, 11, 12)}
+        runs = {r: load_eegmmidb(subject, [r], data_path)[0] for r in RUNS}
         def fit(rs):
-            if pipeline == "search":
-                return train_subject([runs[r] for r in rs], engine).result.model
+            if pipeline == "search":  # intentd train's defaults, prior included
+                prior = eegmmidb_sources(data_path, rs, exclude=subject) if with_prior else None
+                return train_subject([runs[r] for r in rs], parse_config({}, {}).engine,
+                                     prior_sources=prior or None).result.model
+            engine = parse_config({"engine": {"features": {"train_stride": 16}}}, {}).engine
             return fit_model([calibration_blocks(labelled_from_cues(runs[r])) for r in rs], engine).model
 
         def cut(model, rec, data):  # the test data on the model's channels, in its order
@@ -136,7 +146,9 @@ def subject_report(args: tuple[int, str, str, float]) -> dict:
             },
             "artifacts": evaluate(executed, test, cut(executed, test, noisy)),
         }
-        report["models"] = {name: {"channels": m.n_channels, "search": m.provenance.get("search", {}).get("best")}
+        report["models"] = {name: {"channels": m.n_channels, "branches": [[list(b), w] for b, w in m.engine.branches],
+                                   "rest_stage": m.rest is not None,
+                                   "search": m.provenance.get("search", {}).get("best")}
                             for name, m in (("executed", executed), ("imagined", imagined))}
     report["injected"] = {k: sum(e.kind == k for e in events) for k in ("blink", "emg", "pop")}
     report["seconds"] = round(time.perf_counter() - t0, 1)
@@ -186,21 +198,74 @@ def summarise(per_subject: dict) -> dict:
     return mean
 
 
+def table(per_subject: dict) -> dict:
+    """Per subject and protocol, decision accuracy off / on (both methods); ``shift`` is the
+    mean of its two directions, which are given too."""
+    def pair(cell):
+        return {"off": cell["off"]["accuracy"], "on": cell["both"]["accuracy"]}
+
+    out = {}
+    for s, rep in per_subject.items():
+        shift = {k: pair(v) for k, v in rep["shift"].items()}
+        out[s] = {"within": pair(rep["within"]), "artifacts": pair(rep["artifacts"]),
+                  "shift": {"off": _mean(v["off"] for v in shift.values()),
+                            "on": _mean(v["on"] for v in shift.values()), **shift}}
+    return out
+
+
+def targets(mean: dict, rows: dict) -> dict:
+    """The comparisons the methods are held to, each with its figures and whether it holds."""
+    drops = {s: round(r["shift"]["off"] - r["shift"]["on"], 4) for s, r in rows.items()}
+    worst = max(drops, key=drops.get) if drops else None
+    by_run = {(s, d): round(r["shift"][d]["off"] - r["shift"][d]["on"], 4)
+              for s, r in rows.items() for d in ("exec_to_imag", "imag_to_exec")}
+    worst_run = max(by_run, key=by_run.get) if by_run else None
+    return {
+        "artifacts_on_ge_within_on_minus_0.01": {
+            "artifacts_on": mean["artifacts"]["on"], "within_on": mean["within"]["on"],
+            "holds": mean["artifacts"]["on"] >= mean["within"]["on"] - 0.01},
+        "shift_on_ge_off": {"on": mean["shift"]["on"], "off": mean["shift"]["off"],
+                            "holds": mean["shift"]["on"] >= mean["shift"]["off"]},
+        "shift_no_subject_lowered_by_more_than_0.03": {
+            "worst_subject": worst, "lowered_by": drops.get(worst), "holds": all(d <= 0.03 + 1e-9 for d in drops.values()),
+            "worst_direction": list(worst_run) if worst_run else None, "direction_lowered_by": by_run.get(worst_run)},
+        "within_on_ge_off": {"on": mean["within"]["on"], "off": mean["within"]["off"],
+                             "holds": mean["within"]["on"] >= mean["within"]["off"]},
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--subjects", default="1,2,3,4")
+    ap.add_argument("--subjects", default="all",
+                    help="subject numbers N,N, or all: every subject with runs 3,4,7,8,11,12 under --data")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--pipeline", choices=("search", "fixed"), default="search",
                     help="search: the model intentd train ships (default); fixed: one pipeline for all")
     ap.add_argument("--artifact-every", type=float, default=6.0, metavar="S",
                     help="one injected artifact every S +- 1 s (blink, EMG, pop in turn; default 6)")
+    ap.add_argument("--no-prior", action="store_true", help="search pipeline: no cross-subject prior")
     a = ap.parse_args(argv)
-    subjects = [int(s) for s in a.subjects.split(",")]
+    if a.subjects.strip().lower() == "all":
+        from daemon.datasets import eegmmidb_subjects
+
+        subjects = list(eegmmidb_subjects(a.data, RUNS))
+    else:
+        subjects = [int(s) for s in a.subjects.split(",")]
+    if not subjects:
+        raise SystemExit(f"no EEGMMIDB subject with runs {RUNS} under {a.data}")
+    t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
-        reports = list(pool.map(subject_report, [(s, a.data, a.pipeline, a.artifact_every) for s in subjects]))
-    per_subject = {str(s): r for s, r in zip(subjects, reports, strict=True)}
-    print(json.dumps({"pipeline": a.pipeline, "artifact_every_s": a.artifact_every, "mean": summarise(per_subject), "subjects": per_subject}, indent=1))
+        futures = {s: pool.submit(subject_report, (s, a.data, a.pipeline, a.artifact_every, not a.no_prior))
+                   for s in subjects}
+        for s, f in futures.items():  # progress on stderr (each report too, kept if a later one fails)
+            print(f"subject {s} done ({time.perf_counter() - t0:.0f} s): {json.dumps(table({s: f.result()}))}",
+                  file=sys.stderr, flush=True)
+    per_subject = {str(s): f.result() for s, f in futures.items()}
+    mean, rows = summarise(per_subject), table(per_subject)
+    print(json.dumps({"pipeline": a.pipeline, "prior": a.pipeline == "search" and not a.no_prior, "jobs": a.jobs,
+                      "artifact_every_s": a.artifact_every, "seconds": round(time.perf_counter() - t0, 1),
+                      "mean": mean, "targets": targets(mean, rows), "table": rows, "subjects": per_subject}, indent=1))
     return 0
 
 

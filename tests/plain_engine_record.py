@@ -2,10 +2,11 @@
 
 ``tests/test_adaptation.py`` checks that an engine with both switched off through config
 still gives exactly these outputs. The recording is a model file (npz + JSON, never a pickle),
-its input and the engine's probabilities and decisions. Re-record only when a change to the
-plain path is meant to change its outputs, and say so in the commit:
+its input and the engine's probabilities and decisions; one recording of a one-branch model and
+one of a two-branch rest model. Re-record only when a change to the plain path is meant to
+change its outputs, and say so in the commit:
 
-    python -m tests.plain_engine_record
+    python -m tests.plain_engine_record [--two-branch]
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from daemon.core.model import Model, load_model, save_model
 
 DATA = Path(__file__).resolve().parent / "data"
 MODEL, OUTPUTS = DATA / "plain_engine_model.npz", DATA / "plain_engine_outputs.npz"
+# A two-branch model (a rest stage with a window of its own, as default training often picks).
+REST_MODEL, REST_OUTPUTS = DATA / "plain_engine_rest_window_model.npz", DATA / "plain_engine_rest_window_outputs.npz"
 CHUNK = 40
 
 
@@ -42,24 +45,45 @@ def run(engine: StreamEngine, x: np.ndarray, chunk: int = CHUNK) -> dict[str, np
         "label": np.array([str(o.label) for o in d]),
         "reason": np.array([str(o.reason) for o in d]),
         "votes": np.array([(o.votes_left, o.votes_right) for o in d], np.int64).reshape(-1, 2),
+        **({"p_rest": np.concatenate([r.p_rest for r in res])} if engine.has_rest else {}),
     }
 
 
-def load() -> tuple[Model, np.ndarray, dict[str, np.ndarray]]:
-    with np.load(OUTPUTS, allow_pickle=False) as f:
+def rest_input() -> np.ndarray:
+    """Four rest-then-trial cycles of the rest stage's synthetic recording with a NaN gap."""
+    from tests.test_rest_stage import rest_recording
+
+    x = rest_recording(n_trials=4, seed=5).data.copy()
+    x[2000:2003, 1] = np.nan
+    return x
+
+
+def load(two_branch: bool = False) -> tuple[Model, np.ndarray, dict[str, np.ndarray]]:
+    """The recorded model, input and outputs: the one-branch tiny model, or the two-branch
+    (``features.rest_window``) rest model."""
+    model, outputs = (REST_MODEL, REST_OUTPUTS) if two_branch else (MODEL, OUTPUTS)
+    with np.load(outputs, allow_pickle=False) as f:
         recorded = {k: f[k] for k in f.files}
-    return load_model(MODEL), recorded.pop("input"), recorded
+    return load_model(model), recorded.pop("input"), recorded
 
 
-def record() -> None:
-    from tests.tiny_model import tiny_model
-
+def record(two_branch: bool = False) -> None:
     DATA.mkdir(exist_ok=True)
-    save_model(tiny_model(), MODEL)
-    model, x = load_model(MODEL), plain_input()
-    np.savez_compressed(OUTPUTS, input=x, **run(StreamEngine(model, 160.0), x))
+    if two_branch:
+        from tests.test_rest_stage import rest_window_model
+
+        path, outputs, m, x = REST_MODEL, REST_OUTPUTS, rest_window_model().model, rest_input()
+    else:
+        from tests.tiny_model import tiny_model
+
+        path, outputs, m, x = MODEL, OUTPUTS, tiny_model(), plain_input()
+    save_model(m, path)
+    model = load_model(path)
+    np.savez_compressed(outputs, input=x, **run(StreamEngine(model, 160.0), x))
+    print(f"wrote {path} and {outputs}")
 
 
 if __name__ == "__main__":
-    record()
-    print(f"wrote {MODEL} and {OUTPUTS}")
+    import sys
+
+    record(two_branch="--two-branch" in sys.argv[1:])

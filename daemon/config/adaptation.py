@@ -1,4 +1,4 @@
-"""Live-path robustness (issue 8): online Riemannian potato and unsupervised re-centring.
+"""Live-path robustness: online Riemannian potato and unsupervised re-centring, on every branch.
 
 See ``docs/adaptation.md`` for the update rules and the benchmark behind the defaults.
 """

@@ -198,6 +198,22 @@ class EngineConfig(Section):
                 raise ValueError("a filter bank or window ensemble needs tangent-space features")
             if self.classifier.kind == "mdm":
                 raise ValueError("a filter bank or window ensemble needs a vector classifier (not mdm)")
-            if self.artifact.enabled or self.adaptation.enabled:
-                raise ValueError("artifact rejection and re-centring work on a single branch (no filter bank)")
+        refused = self.adaptation_refusal()
+        if refused:
+            raise ValueError(refused)
         return self
+
+    def adaptation_refusal(self, artifact: ArtifactConfig | None = None,
+                           adaptation: AdaptationConfig | None = None) -> str | None:
+        """Why the potato / re-centring (``artifact`` / ``adaptation``, default this engine's
+        own) cannot run on this engine, in the user's setting names; None when they can. Both
+        work on the tangent vectors of every branch (one potato and one reference each)."""
+        artifact = self.artifact if artifact is None else artifact
+        adaptation = self.adaptation if adaptation is None else adaptation
+        on = " and ".join(name for name, cfg in (("engine.artifact.enabled", artifact),
+                                                 ("engine.adaptation.enabled", adaptation)) if cfg.enabled)
+        if on and self.features.kind != "tangent":
+            return f"{on} needs engine.features.kind: tangent (it is {self.features.kind!r})"
+        if on and self.classifier.kind == "mdm":
+            return f"{on} needs a tangent-space classifier (engine.classifier.kind is 'mdm', which reads covariances)"
+        return None

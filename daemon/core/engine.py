@@ -15,7 +15,7 @@ import numpy as np
 
 from daemon.config.adaptation import AdaptationConfig, ArtifactConfig
 from daemon.config.engine import DecisionConfig, EngineConfig
-from daemon.core.adaptation import OnlinePotato, Recentering, project
+from daemon.core.adaptation import LiveAdaptation
 from daemon.core.classifier import make_evaluator
 from daemon.core.classifier.staged import TwoStageEvaluator
 from daemon.core.decision import DecisionOutput, DecisionPolicy, Directive, Reason
@@ -183,50 +183,6 @@ class EngineCounters:
         self.abstained[reason] = self.abstained.get(reason, 0) + k
 
 
-class LiveAdaptation:
-    """Potato and re-centring state of one stream for one model (see ``daemon.core.adaptation``).
-
-    Blocks of ``every`` output samples are aligned to the stream's own sample count, so the
-    results do not depend on how the stream is chunked.
-    """
-
-    def __init__(self, model: Model, artifact: ArtifactConfig, adaptation: AdaptationConfig) -> None:
-        self.model_id = model.model_id
-        self.artifact, self.adaptation = artifact, adaptation
-        self.every = adaptation.every
-        sfreq = model.engine.dsp.sfreq
-        self.potato = (
-            OnlinePotato(model.reference, model.channels, artifact.threshold,
-                         max(1, round(artifact.calibration_s * sfreq)), artifact.rate)
-            if artifact.enabled else None
-        )
-        self.recentering = (
-            Recentering(model.reference, adaptation.rate, adaptation.confidence) if adaptation.enabled else None
-        )
-        self.isqrt = (
-            self.recentering.isqrt if self.recentering else TangentSpace(model.reference).isqrt
-        )
-        self.position = 0  # output samples seen (block alignment)
-        self.pending: list[tuple[np.ndarray, ...]] = []  # pieces of the current block
-
-    def commit(self) -> None:
-        """End of a block: the potato and the re-centring learn from all of its windows."""
-        if not self.pending:
-            return
-        covs, ld, artifact, logm, proba = (np.concatenate(a) for a in zip(*self.pending, strict=True))
-        self.pending = []
-        if self.potato is not None:
-            self.potato.commit(covs, ld, artifact)
-        if self.recentering is not None:
-            rec = self.recentering
-            if rec.update(logm, proba, rec.accept(proba, ~artifact)) is not None:
-                self.isqrt = rec.isqrt
-
-    def matches(self, model: Model, artifact: ArtifactConfig, adaptation: AdaptationConfig) -> bool:
-        return bool(model.model_id) and model.model_id == self.model_id \
-            and artifact == self.artifact and adaptation == self.adaptation
-
-
 class StreamEngine:
     """Stateful engine of one stream (channels already in the model's order, microvolts).
 
@@ -234,8 +190,8 @@ class StreamEngine:
     decision per output sample at the model rate (160 per second).
 
     ``artifact`` / ``adaptation`` override the model's ``engine.artifact`` / ``engine.adaptation``
-    (issue 8). With both disabled the live path is the plain engine's, bit for bit. Their state
-    lives in ``self.live``, which travels with ``self.cov``: an engine given another engine's
+    (every branch gets its own potato and reference). With both disabled the live path is the
+    plain engine's, bit for bit. Their state lives in ``self.live``, which travels with ``self.cov``: an engine given another engine's
     ``cov`` (a model hot reload keeping the signal state) adopts that state only when the model
     (``model_id``) and these settings are the same; otherwise it starts afresh.
     """
@@ -250,14 +206,14 @@ class StreamEngine:
         n = model.n_channels
         art = artifact if artifact is not None else self.engine.artifact
         ada = adaptation if adaptation is not None else self.engine.adaptation
-        self.evaluator = model_evaluator(model, fast=fast)  # issue 12: with a rest stage, p(rest) too
+        self.evaluator = model_evaluator(model, fast=fast)  # with a rest stage, p(rest) too
         self.live: LiveAdaptation | None = None
         if art.enabled or ada.enabled:
-            if self.engine.features.kind != "tangent" or self.evaluator.input_kind == "matrix":
-                raise ValueError("artifact rejection and re-centring need tangent-space features")
-            if is_bank(self.engine):
-                raise ValueError("artifact rejection and re-centring work on a single branch (no filter bank)")
-            self.live = LiveAdaptation(model, art, ada)
+            refused = self.engine.adaptation_refusal(art, ada)
+            if refused:
+                raise ValueError(refused)
+            self.live = LiveAdaptation(model.reference, model.channels, model.model_id, art, ada,
+                                       self.engine.dsp.sfreq)
         self.chain = make_chain(self.engine, n, fs_in)
         self.cov = make_covariance(self.engine, n)
         self.tangent = make_tangent(model)
@@ -289,7 +245,8 @@ class StreamEngine:
         if self.live is None:
             return
         old = getattr(cov, "live_adaptation", None)
-        if isinstance(old, LiveAdaptation) and old.matches(self.model, self.live.artifact, self.live.adaptation):
+        if isinstance(old, LiveAdaptation) and old.matches(self.model.model_id, self.live.artifact,
+                                                           self.live.adaptation):
             self.live = old
         cov.live_adaptation = self.live
 
@@ -446,23 +403,20 @@ class StreamEngine:
                for c, g in zip(complete.tolist(), good.tolist(), strict=True)]
         return proba, why
 
-    # -- issue 8: potato and re-centring ---------------------------------------------------
+    # -- potato and re-centring (one of each per branch) --------------------------------------
     def _process_live(self, raw: np.ndarray, complete: np.ndarray, probas: list, why: list) -> None:
         live = self.live
-        m = len(raw)
         start = 0
-        while start < m:
-            stop = min(m, start + live.every - live.position % live.every)
+        while start < len(raw):
+            # the rest of the current block: its windows are judged with the state at its start
+            stop = start + min(len(raw) - start, live.every - live.position % live.every)
             p, reasons = self._live_block(raw[start:stop], complete[start:stop])
             probas.append(p)
             why.extend(reasons)
-            live.position += stop - start
-            if live.position % live.every == 0:
-                live.commit()
+            live.advance(stop - start)  # the state learns when the block ends
             start = stop
 
-    def _live_block(self, raw: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
-        live = self.live
+    def _live_block(self, raw: np.ndarray, complete: np.ndarray) -> tuple[np.ndarray, list[Reason | None]]:
         b = len(raw)
         proba = np.full((b, self.n_outputs), np.nan)
         reasons: list[Reason | None] = [Reason.WARMUP] * b
@@ -476,25 +430,26 @@ class StreamEngine:
             reasons[i] = Reason.INVALID_WINDOW
         if ok.size == 0:
             return proba, reasons
-        covs = regularized(raw[ok], self.engine)
-        t, valid, logm = project(live.isqrt, covs)
+        p, valid, artifact = self.live.predict(regularized(raw[ok], self.engine), self.evaluator)
         self.counters.not_spd_windows += int((~valid).sum())
-        for i in ok[~valid]:
-            reasons[i] = Reason.INVALID_WINDOW
-        good = ok[valid]
-        if good.size == 0:
-            return proba, reasons
-        tv, lv = t[valid], logm[valid]
-        p = self.evaluator.predict_proba(tv)
-        proba[good] = p
-        cv = covs[valid]
-        if live.potato is not None:
-            artifact, ld = live.potato.flag(cv)
-        else:
-            artifact, ld = np.zeros(len(good), dtype=bool), np.zeros((len(good), 0))
-        for j, i in enumerate(good):
-            reasons[i] = Reason.ARTIFACT if artifact[j] else None
-        proba[good[artifact]] = np.nan  # abstentions carry no probabilities
-        # State updates wait for the end of the block, so chunking does not change results.
-        live.pending.append((cv, ld, artifact, lv if live.recentering is not None else lv[:0], p))
+        proba[ok] = p
+        for i, v, a in zip(ok.tolist(), valid.tolist(), artifact.tolist(), strict=True):
+            reasons[i] = Reason.INVALID_WINDOW if not v else Reason.ARTIFACT if a else None
         return proba, reasons
+
+
+def adapted_batch(model: Model, covs: np.ndarray, index: np.ndarray, artifact: ArtifactConfig,
+                  adaptation: AdaptationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The potato and re-centring over a whole recording's windows at once (the batch path).
+
+    ``covs``, ``index``: :func:`batch_covariances` with stride 1 (regularised; windows with a flat
+    channel are the caller's to drop). Returns probabilities (K, n_outputs; NaN where invalid or
+    an artifact), valid and artifact masks: what :class:`StreamEngine` gives at the same windows,
+    whatever its chunks.
+    """
+    refused = model.engine.adaptation_refusal(artifact, adaptation)
+    if refused:
+        raise ValueError(refused)
+    live = LiveAdaptation(model.reference, model.channels, model.model_id, artifact, adaptation,
+                          model.engine.dsp.sfreq)
+    return live.run(covs, index, model_evaluator(model))

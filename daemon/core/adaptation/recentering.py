@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.core.features.tangent import upper_weights
+from daemon.core.features.tangent import positive_definite, upper_weights
 
 
 def _eig_fn(w: np.ndarray, v: np.ndarray, fn) -> np.ndarray:
@@ -38,7 +38,8 @@ def _eig_fn(w: np.ndarray, v: np.ndarray, fn) -> np.ndarray:
 
 
 def project(isqrt: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Tangent vectors with whitening ``isqrt``: same operations as ``TangentSpace.transform``.
+    """Tangent vectors with whitening ``isqrt``: same operations and validity rule as
+    ``TangentSpace.transform``, and the whitened logs the re-centring learns from.
 
     Returns (vectors (B, d), valid (B,), logm (B, n, n)); invalid rows are NaN.
     """
@@ -46,7 +47,7 @@ def project(isqrt: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     idx, coeffs = upper_weights(n)
     m = isqrt @ covs @ isqrt
     w, v = np.linalg.eigh(m)
-    valid = np.all(np.isfinite(w), axis=-1) & (w[..., 0] > 0)
+    valid = positive_definite(w)
     logw = np.log(np.where(valid[:, None], w, 1.0))
     logm = (v * logw[:, None, :]) @ np.swapaxes(v, -1, -2)
     t = coeffs * logm[:, idx[0], idx[1]]
