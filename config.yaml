@@ -247,3 +247,34 @@ robot:  # robot adapter
   record_antialias: 4
   # render shadows (off: about 5x faster under OSMesa, where they cost most of a frame) (bool)
   record_shadows: true
+monitor:  # the operator's web page (intentd monitor)
+  # address the web page listens on; anything but loopback needs monitor.token (docs/security.md) (str)
+  host: "127.0.0.1"
+  # TCP port of the page (0: any free port, printed at start) (int; >= 0, <= 65535)
+  port: 8090
+  # shared secret a browser must present (?token=... once, then a cookie); required when host is not loopback; set it by INTENTD__MONITOR__TOKEN rather than in a shared file (str | None)
+  token: null
+  # updates pushed to each open page per second (float; >= 1, <= 60)
+  push_hz: 10.0
+  # streams tracked at once (more are refused and counted) (int; >= 1, <= 1024)
+  max_streams: 32
+  # pages connected at once (more are refused) (int; >= 1, <= 256)
+  max_clients: 8
+  # seconds of probabilities and events kept per stream (float; >= 5, <= 600)
+  history_s: 30.0
+  # EEG seconds each signal-quality figure is computed on (float; >= 0.5, <= 30)
+  quality_window_s: 2.0
+  # signal-quality updates per stream per second (float; > 0, <= 20)
+  quality_hz: 2.0
+  # a channel whose standard deviation is below this (uV) is flat (float; > 0)
+  flat_uv: 0.5
+  # a channel reaching this absolute value (uV), or sitting at its own extreme for clip_fraction of the window, is railed/clipped (float; > 0)
+  rail_uv: 5000.0
+  # fraction of samples at the window's extreme that means clipped (float; > 0, <= 1)
+  clip_fraction: 0.05
+  # power within 1 Hz of 50 or 60 Hz over the power of 1-40 Hz above which a channel has line noise (float; > 0)
+  line_ratio: 1.0
+  # a channel whose variance is this many times above or below the median of all channels, or of its own recent windows, is marked deviant (float; > 1)
+  variance_ratio: 20.0
+  # a stream or robot silent this long is shown stale (float; > 0, <= 3600)
+  stale_after_s: 2.0

@@ -339,6 +339,56 @@ def model_registry_target(data: bytes) -> str:
     return "ok" if model is not None else "rejected:model"
 
 
+_MONITOR = None
+MONITOR_KEYS = {  # leaf -> (key, template of a valid message, or None for an EEG chunk)
+    "eeg": ("intentd/s01/eeg", None),
+    "info": ("intentd/s01/info", EXAMPLES["info"][1]),
+    "markers": ("intentd/s01/markers", EXAMPLES["marker"][1]),
+    "decision": ("intentd/s01/decision", {**EXAMPLES["decision"][1], "p_rest": 0.2}),
+    "directive": ("intentd/s01/directive", EXAMPLES["directive"][1]),
+    "status": ("intentd/s01/status", EXAMPLES["status"][1]),
+    "daemon_streams": ("intentd/daemon/d1/streams", {"version": 1, "type": "daemon_streams", "daemon": "d1",
+                                                     "members": ["d1"], "streams": ["s01"], "t": 1.0}),
+    "robot_state": ("intentd/robot/state", {**EXAMPLES["robot_state"][1],
+                                            "fetch": {"n": 1, "side": "left", "outcome": "running", "t_start": 2.0}}),
+    "estop": ("intentd/robot/estop", EXAMPLES["estop"][1]),
+    "token": ("intentd/daemon/d1", None),
+}
+
+
+def monitor_target(data: bytes) -> str:
+    """Every key the monitor reads through ``MonitorState.ingest``, then the page's view: the
+    ingest never raises, and the view always encodes as strict JSON (no NaN) for the browser."""
+    global _MONITOR
+    from daemon.config.monitor import MonitorConfig
+    from daemon.monitor.state import MonitorState
+    from daemon.wire import encode_chunk
+
+    if _MONITOR is None:
+        _MONITOR = MonitorState(MonitorConfig(quality_window_s=0.5, max_streams=4))
+        _MONITOR.ingest(*MONITOR_KEYS["info"][:1], json.dumps(EXAMPLES["info"][1]).encode())
+    state = _MONITOR
+    b = Bytes(data)
+    leaf = list(MONITOR_KEYS)[b.byte() % len(MONITOR_KEYS)]
+    key, template = MONITOR_KEYS[leaf]
+    kind = "put"
+    if leaf == "token":
+        kind = "put" if b.byte() & 1 else "delete"
+        payload = b""
+    elif template is not None:
+        payload = json_input(b, template)
+    elif b.byte() % 2:  # a chunk of the described stream (3 channels, desc_id 7), values fuzzed
+        n = 1 + b.byte() % 96
+        body = np.frombuffer(b.take(12 * n).ljust(12 * n, b"\0"), "<f4").reshape(n, 3)
+        payload = encode_chunk(body, int.from_bytes(b.take(2).ljust(2, b"\0"), "little"), 0.0, 7)
+    else:
+        payload = b.rest()
+    outcome = state.ingest(key, payload, kind, received=float(b.byte()))
+    state.tick(1000.0)
+    json.dumps(state.snapshot(1000.0), allow_nan=False)
+    return "ok" if outcome in ("ok", "need_info", "ignored") else outcome
+
+
 TARGETS: dict[str, Callable[[bytes], str]] = {
     "chunk": chunk_target,
     **{name: _json_target(name) for name in EXAMPLES},
@@ -347,4 +397,5 @@ TARGETS: dict[str, Callable[[bytes], str]] = {
     "config_bytes": config_bytes_target,
     "model_file": model_file_target,
     "model_registry": model_registry_target,
+    "monitor": monitor_target,
 }

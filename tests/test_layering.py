@@ -25,6 +25,7 @@ ALLOWED: dict[str, set[str]] = {
     "daemon.core": {"daemon.config", "daemon.wire"},
     "daemon.bus": {"daemon.config", "daemon.wire"},
     "daemon.service": {"daemon.core", "daemon.bus", "daemon.config", "daemon.wire"},
+    "daemon.monitor": {"daemon.bus", "daemon.config", "daemon.wire"},  # a read-only client of the bus
     "daemon.offline": {"daemon.service", "daemon.core", "daemon.bus", "daemon.config", "daemon.wire",
                        "daemon.datasets", "daemon.progress"},
     "adapters": {"daemon.wire", "daemon.bus", "daemon.config", "daemon.datasets", "daemon.progress"},

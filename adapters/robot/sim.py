@@ -23,6 +23,7 @@ from adapters.robot.task import FetchTask, Observation
 from adapters.robot.trajectory import JointTrajectory
 from daemon.config.robot import RobotConfig
 from daemon.wire import Decision, Directive, EStop, RobotState
+from daemon.wire.messages import RobotFetch
 
 log = logging.getLogger("intentd.robot.sim")
 
@@ -332,7 +333,14 @@ class RobotSim:
             holding=self.holding(self.task.side) if self.task.side else False,
             stopped=stopped,
             reason=self.halt,
+            fetch=self._last_fetch(),
         )
+
+    def _last_fetch(self) -> RobotFetch | None:
+        if not self.fetches:
+            return None
+        f = self.fetches[-1]
+        return RobotFetch(n=len(self.fetches), side=f.side, outcome=f.outcome, t_start=f.t_start_wall)
 
     def summary(self) -> dict:
         """Fetches per trial plus counters, JSON-ready."""

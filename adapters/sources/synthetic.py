@@ -190,6 +190,7 @@ class SyntheticConfig:
     erd_lead_s: float = 0.75
     erd_ramp_s: float = 0.5
     block: int = 128
+    flat_channels: tuple[str, ...] = ()  # electrodes that send a constant 0 uV (a lost contact)
 
     def __post_init__(self) -> None:
         if not self.sfreq >= 64:
@@ -204,6 +205,9 @@ class SyntheticConfig:
             raise SyntheticError("the ERD cannot start before the cue (erd_lead_s > movement_delay_s)")
         if self.block < 1:
             raise SyntheticError("block must be >= 1")
+        unknown = sorted(set(self.flat_channels) - set(self.channels))
+        if unknown:
+            raise SyntheticError(f"flat_channels {unknown} are not among the channels")
         for name in ("background_uv", "mu_uv", "beta_uv", "alpha_uv", "noise_uv", "line_uv",
                      "blink_uv", "blink_rate_hz", "rp_uv", "beta_rebound", "fluctuation"):
             if getattr(self, name) < 0:
@@ -429,6 +433,8 @@ class SyntheticEEG:
         x += self._blink_gain[:, None] * blinks[:size]
         x += self._line_gain[:, None] * np.sin(2 * np.pi * cfg.line_freq * idx / fs + self._line_phase[:, None])
         x += cfg.noise_uv * rng.normal(size=(n, size))
+        if cfg.flat_channels:  # after every draw: the other channels are the same with or without
+            x[[cfg.channels.index(c) for c in cfg.flat_channels]] = 0.0
         return x.T
 
 

@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--go-cues", action="store_true",
                         help="also publish a 'go' marker at each movement onset (for decision.mode cued with "
                              "service.cue_markers [go])")
+    parser.add_argument("--flat", action="append", default=[], metavar="CHANNEL",
+                        help="send this channel as a constant 0 uV, a lost electrode contact (repeatable)")
     add_common_arguments(parser, stream="synthetic", chunk=16)
 
 
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     def body() -> int:
         config = dataclasses.replace(
             SyntheticConfig(), sfreq=args.sfreq, line_freq=args.line_freq, erd_depth=args.erd_depth,
-            protocol=CueProtocol(rest_s=tuple(args.rest), action_s=args.action),
+            protocol=CueProtocol(rest_s=tuple(args.rest), action_s=args.action), flat_channels=tuple(args.flat),
         )
         gen = SyntheticEEG(config, seed=args.seed)
         stop = stop_on_signals()

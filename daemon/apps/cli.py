@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "lsl": ("adapters.sources.lsl_app", "bridge a Lab Streaming Layer EEG outlet to Zenoh"),
     "brainflow": ("adapters.sources.brainflow_app", "bridge a BrainFlow board to Zenoh"),
     "robot": ("adapters.robot.app", "run the MuJoCo KUKA iiwa robot adapter"),
+    "monitor": ("daemon.apps.monitor_app", "the operator's live page in the browser (signal, decoder, service, robot)"),
     "demo": ("daemon.apps.demo_app", "everything in one command on the embedded default"),
 }
 

@@ -23,6 +23,7 @@ from daemon.config.engine import (
     EngineConfig,
     FeatureConfig,
 )
+from daemon.config.monitor import MonitorConfig
 from daemon.config.robot import RobotConfig
 from daemon.config.service import ServiceConfig
 
@@ -34,6 +35,7 @@ class IntentdConfig(Section):
     engine: EngineConfig = Field(default_factory=EngineConfig, description="signal path and classifier")
     service: ServiceConfig = Field(default_factory=ServiceConfig, description="daemon behaviour")
     robot: RobotConfig = Field(default_factory=RobotConfig, description="robot adapter")
+    monitor: MonitorConfig = Field(default_factory=MonitorConfig, description="the operator's web page (intentd monitor)")
 
 
 class ConfigError(ValueError):
@@ -121,6 +123,7 @@ __all__ = [
     "EngineConfig",
     "FeatureConfig",
     "IntentdConfig",
+    "MonitorConfig",
     "RobotConfig",
     "ServiceConfig",
     "load_config",

@@ -267,6 +267,8 @@ class StreamSession:
                 t_published=t_pub,
                 model_id=self.model.model_id if self.model else "",
                 daemon=self.daemon_id,
+                p_rest=None if result.p_rest is None or last.p_left is None or not np.isfinite(result.p_rest[-1])
+                else float(result.p_rest[-1]),
             )
             self.decisions += 1
         return ChunkOutcome(decision, result.proba, result.decisions, directives)

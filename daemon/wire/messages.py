@@ -90,6 +90,7 @@ class Decision(_Message):
     t_published: Finite
     model_id: str = ""
     daemon: str = ""
+    p_rest: Prob | None = None  # p(rest) of a model with a rest stage, else null
 
     @field_validator("p_right")
     @classmethod
@@ -162,6 +163,19 @@ class Status(_Message):
     t: float = 0.0
 
 
+FetchOutcome = Literal["running", "delivered", "dropped", "grasp_failed", "aborted"]
+
+
+class RobotFetch(BaseModel):
+    """The robot's latest fetch: its number (1, 2, ... since the adapter started), side and outcome."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    n: int = Field(ge=1)
+    side: Literal["left", "right"]
+    outcome: FetchOutcome
+    t_start: Finite  # wall clock (Unix s)
+
+
 class RobotState(_Message):
     type: Literal["robot_state"] = "robot_state"
     t: Finite
@@ -173,6 +187,7 @@ class RobotState(_Message):
     holding: bool = False
     stopped: bool = False
     reason: str | None = None
+    fetch: RobotFetch | None = None
 
 
 class EStop(_Message):
