@@ -45,7 +45,7 @@ from adapters.sources.publisher import StreamPublisher, make_stream_info  # noqa
 from daemon.bus import free_port, open_session  # noqa: E402
 from daemon.config import BusConfig, IntentdConfig, RobotConfig  # noqa: E402
 from daemon.core.model import save_model  # noqa: E402
-from daemon.service.assignment import assign, shares  # noqa: E402
+from daemon.service.assignment import LOAD_EPS, assign, moved, rendezvous, shares  # noqa: E402
 from tests.hardening_fixtures import start_router, stop_router  # noqa: E402
 from tests.tiny_model import synthetic, tiny_model  # noqa: E402
 
@@ -58,15 +58,36 @@ def log(msg: str) -> None:
     print(f"[scaleout {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def balance_monte_carlo(n_streams: int, n_daemons: int, trials: int = 2000) -> float:
-    """Fraction of random daemon-id sets for which some daemon gets more than 1.5x its fair share."""
+def balance_monte_carlo(n_streams: int, n_daemons: int, trials: int = 500) -> dict:
+    """Over random daemon-id sets, bounded loads (the service's assignment) against plain
+    rendezvous hashing: the largest share over the mean, how often it exceeds 1.25x and 1.5x,
+    and the streams moved when a daemon joins (optimum: streams / (daemons + 1)), when one leaves
+    beyond the leaver's own, and when one more stream appears."""
     streams = [f"p{i:02d}" for i in range(n_streams)]
-    cap = 1.5 * n_streams / n_daemons
-    over = 0
-    for k in range(trials):
-        ids = [f"mc{k}-{j}" for j in range(n_daemons)]
-        over += max(shares(assign(streams, ids)).values()) > cap
-    return over / trials
+    mean = n_streams / n_daemons
+    out: dict[str, dict] = {}
+    for name, fn in (("bounded", assign), ("plain", rendezvous)):
+        worst, over_125, over_15, join, leave_extra, add = [], 0, 0, [], [], []
+        for k in range(trials):
+            ids = [f"mc{k}-{j}" for j in range(n_daemons)]
+            a = fn(streams, ids)
+            top = max(shares(a).values()) / mean
+            worst.append(top)
+            over_125 += top > 1.25
+            over_15 += top > 1.5
+            join.append(len(moved(a, fn(streams, [*ids, f"mc{k}-new"]))))
+            own = {s for s, m in a.items() if m == ids[0]}
+            leave_extra.append(len(moved(a, fn(streams, ids[1:])) - own))
+            add.append(len(moved(a, fn([*streams, "extra"], ids))))
+        out[name] = {"max_share_over_mean_worst": round(max(worst), 3),
+                     "p_over_1_25x": over_125 / trials, "p_over_1_5x": over_15 / trials,
+                     "moved_on_join_mean": round(float(np.mean(join)), 2),
+                     "moved_on_leave_beyond_leaver_mean": round(float(np.mean(leave_extra)), 2),
+                     "moved_per_new_stream_mean": round(float(np.mean(add)), 3),
+                     "moved_per_new_stream_max": int(max(add))}
+    out["trials"] = trials
+    out["moved_on_join_optimum"] = round(n_streams / (n_daemons + 1), 2)
+    return out
 
 
 class Bench:
@@ -199,17 +220,27 @@ class Bench:
             out["max_share_over_fair"] = round(max(out["streams_per_daemon"].values())
                                                / (len(self.names) / len(self.ids)), 3)
             out["duplicate_decisions"] = self.duplicates(t0, t1)
-            out["hrw_expected"] = shares(assign(self.names, self.ids), self.ids)
-            out["p_over_1_5x_random_ids"] = balance_monte_carlo(len(self.names), len(self.ids))
+            expected = assign(self.names, self.ids)
+            out["load_eps"] = float(LOAD_EPS)
+            out["assignment_expected"] = shares(expected, self.ids)
+            out["assignment_as_expected"] = all(owners[s] == {expected[s]} for s in self.names)
+            plain = shares(rendezvous(self.names, self.ids), self.ids)
+            out["plain_hrw_shares"] = plain
+            out["plain_hrw_max_share_over_fair"] = round(max(plain.values()) / (len(self.names) / len(self.ids)), 3)
+            out["random_ids"] = balance_monte_carlo(len(self.names), len(self.ids))
 
             # -- failover ---------------------------------------------------------------------
             fair = len(self.names) / len(self.ids)
             victim = min(self.ids, key=lambda d: (abs(len(per[d]) - fair), d))
-            moved = set(per[victim])
-            others = set(self.names) - moved
-            out["victim"], out["victim_streams"] = victim, len(moved)
+            moved_set = set(per[victim])
+            survivors_view = assign(self.names, set(self.ids) - {victim})
+            # Bounded loads: the leaver's streams move, and a few of the others (the bound rises).
+            shuffled = moved(expected, survivors_view) - moved_set
+            others = set(self.names) - moved_set - shuffled
+            out["victim"], out["victim_streams"] = victim, len(moved_set)
+            out["others_moved_on_leave_expected"] = len(shuffled)
             if not self.args.no_robot:
-                rstream = sorted(moved)[0]
+                rstream = sorted(moved_set)[0]
                 adapter = RobotAdapter(IntentdConfig(bus=bus, robot=RobotConfig(stream=rstream)), robot_z,
                                        telemetry=True)
                 robot_task = asyncio.create_task(adapter.run(stop_robot))
@@ -224,7 +255,7 @@ class Bench:
             else:
                 self.procs[victim].kill()
                 self.procs[victim].wait()
-            log(f"{self.args.fault} {victim} serving {len(moved)} streams")
+            log(f"{self.args.fault} {victim} serving {len(moved_set)} streams")
             if adapter is not None:
                 # Read from the per-tick telemetry, not the current state: on a loaded machine the
                 # control loop catches up in batches, and a hold shorter than one poll is still a hold.
@@ -241,19 +272,22 @@ class Bench:
                 self.procs[victim].wait()
             first_any, first_full = {}, {}
             for t, s, daemon, _, reason in self.window(t_kill, t2):
-                if s in moved and daemon != victim:
+                if s in moved_set and daemon != victim:
                     first_any.setdefault(s, t - t_kill)
                     if reason != "warmup":
                         first_full.setdefault(s, t - t_kill)
-            fo = [first_full.get(s, float("inf")) for s in moved]
+            fo = [first_full.get(s, float("inf")) for s in moved_set]
             out["failover_s_p50"] = round(float(np.median(fo)), 3)
             out["failover_s_max"] = round(float(np.max(fo)), 3)
-            out["first_decision_s_max"] = round(max(first_any.get(s, float("inf")) for s in moved), 3)
+            out["first_decision_s_max"] = round(max(first_any.get(s, float("inf")) for s in moved_set), 3)
             # Chunks of the last 2 s may still be on their way (a loaded machine stalls for a second).
             out["missed_other_streams"] = self.undecided(others, t_kill - 1.0, t2 - 2.0)
             out["other_max_gap_s"] = round(self.max_gap(others, t_kill - 1.0, t2), 3)
+            out["missed_others_moved_on_leave"] = self.undecided(shuffled, t_kill - 1.0, t2 - 2.0)
             after = self.owners(t2 - 2.0, t2)
             out["exclusive_after_failover"] = all(len(after[s]) == 1 for s in self.names)
+            out["assignment_as_expected_after_failover"] = all(after[s] == {survivors_view[s]} for s in self.names)
+            out["others_moved_on_leave"] = sum(after[s] != owners[s] for s in self.names if s not in moved_set)
             out["duplicate_decisions"] += self.duplicates(t2 - 2.0, t2)
             out["handover_duplicates"] = self.duplicates(t_kill, t2 - 2.0)
             if adapter is not None:
@@ -287,8 +321,10 @@ class Bench:
             now_owner = {s: max(final[s]) if final[s] else None for s in self.names}
             back = {s for s in self.names if now_owner[s] != before[s]}
             out["moved_on_join"] = len(back)
+            out["moved_on_join_expected"] = len(moved(survivors_view, expected))
             out["moved_on_join_to_joiner"] = sum(now_owner[s] == victim for s in back)
-            out["moved_back_are_its_old_streams"] = back == moved
+            out["moved_back_are_its_old_streams"] = {s for s in back if now_owner[s] == victim} == moved_set
+            out["assignment_as_expected_after_rejoin"] = all(final[s] == {expected[s]} for s in self.names)
             out["join_max_gap_s"] = round(self.max_gap(set(self.names), t_tok - 1.0, t3), 3)
             out["undecided_chunks_on_join"] = self.undecided(set(self.names), t_tok - 1.0, t3 - 2.0)
             if out["undecided_chunks_on_join"]:
@@ -296,7 +332,7 @@ class Bench:
                 lost = [(round(t - t_tok, 3), st, q) for t, st, q in self.published
                         if t_tok - 1.0 <= t < t3 - 2.0 and (st, q) not in decided]
                 firsts = {st: round(min(d[0] for d in self.decisions if d[1] == st and d[2] == victim
-                                        and d[0] > t_join) - t_tok, 3) for st in moved}
+                                        and d[0] > t_join) - t_tok, 3) for st in moved_set}
                 log(f"undecided on join (s after the token, stream, seq): {lost}; joiner's first: {firsts}")
             out["handover_duplicates_on_join"] = self.duplicates(t_tok - 1.0, t3 - 2.0)
             out["duplicate_decisions"] += self.duplicates(t3 - 2.0, t3)

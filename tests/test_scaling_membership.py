@@ -1,5 +1,6 @@
 """Two daemons in one loop over a real Zenoh router: each serves the streams rendezvous hashing
-gives it, says so on <prefix>/daemon/<id>/streams, and takes the other's when that one stops."""
+with bounded loads gives it, says so on <prefix>/daemon/<id>/streams, and takes the other's when
+that one stops."""
 
 from __future__ import annotations
 
@@ -19,6 +20,23 @@ from tests.tiny_model import CHANNELS, synthetic, tiny_model
 DATA = synthetic(seed=6).data.astype(np.float32)
 STREAMS = [f"m{i}" for i in range(6)]
 IDS = ["alpha", "beta"]
+
+
+def discovery_handovers(order: list[str], members: list[str], me: str) -> int:
+    """Streams ``me`` opens and then hands over while the streams' first chunks arrive in
+    ``order``: each new stream re-runs the bounded assignment, which can move one it serves."""
+    known: list[str] = []
+    serving: set[str] = set()
+    n = 0
+    for s in order:
+        known.append(s)
+        owners = assign(known, members)
+        lost = {x for x in serving if owners[x] != me}
+        n += len(lost)
+        serving -= lost
+        if owners[s] == me:
+            serving.add(s)
+    return n
 
 
 def test_two_daemons_split_the_streams_and_one_takes_over(tmp_path):
@@ -54,9 +72,12 @@ def test_two_daemons_split_the_streams_and_one_takes_over(tmp_path):
             pubs.extend(StreamPublisher(client, "intentd", make_stream_info(s, list(CHANNELS), 160.0))
                         for s in STREAMS)
             await asyncio.sleep(0.2)
+            await publish(1)  # every stream's first chunk: both daemons learn the same streams
+            await asyncio.sleep(0.3)
+            n0 = len(decisions.items)
             await publish(30)
             await asyncio.sleep(0.5)
-            first = list(decisions.items)
+            first = decisions.items[n0:]
             views = {m["daemon"]: m for m in status.items[-4:]}
             # The surviving daemon takes over at once after the other's clean stop.
             stops["beta"].set()
@@ -65,7 +86,7 @@ def test_two_daemons_split_the_streams_and_one_takes_over(tmp_path):
             n = len(decisions.items)
             await publish(30)
             await asyncio.sleep(0.5)
-            return first, views, decisions.items[n:], status.items[-1], services["alpha"]
+            return first, views, decisions.items[n:], status.items[-1], services
         finally:
             for i in IDS:
                 stops[i].set()
@@ -76,7 +97,7 @@ def test_two_daemons_split_the_streams_and_one_takes_over(tmp_path):
             status.close()
 
     try:
-        first, views, after, last_status, alpha = asyncio.run(main())
+        first, views, after, last_status, services = asyncio.run(main())
     finally:
         client.close()
         router.close()
@@ -95,4 +116,8 @@ def test_two_daemons_split_the_streams_and_one_takes_over(tmp_path):
         assert [d for d in after if d["stream"] == s][0]["reason"] == "warmup"
     assert last_status["daemon"] == "alpha" and last_status["members"] == ["alpha"]
     assert last_status["streams"] == STREAMS
-    assert alpha.handed_over == 0 and alpha.membership.changes >= 2
+    # Hand-overs happened only while the streams were being discovered, as predicted (none on
+    # beta's leave: alpha only gains).
+    for i in IDS:
+        assert services[i].handed_over == discovery_handovers(STREAMS, IDS, i)
+    assert services["alpha"].membership.changes >= 2

@@ -13,8 +13,8 @@ in data from before an outage.
 A publish that fails (bus down) is counted and never stops the loop; Zenoh reconnects by itself.
 
 Scale-out (docs/scaling.md): the daemons that see each other's liveliness tokens share the
-streams by rendezvous hashing (:mod:`daemon.service.membership`); a membership change hands
-streams over, and ``<prefix>/daemon/<id>/streams`` says which streams this daemon serves.
+streams by rendezvous hashing with bounded loads (:mod:`daemon.service.membership`); a change of
+the members or of the streams hands streams over, and ``<prefix>/daemon/<id>/streams`` says which streams this daemon serves.
 """
 
 from __future__ import annotations
@@ -64,6 +64,9 @@ from daemon.wire.keys import (
 log = logging.getLogger("intentd.service")
 _M = TypeVar("_M", StreamInfo, Marker)
 JSON = zenoh.Encoding.APPLICATION_JSON
+# A starting daemon listens this long to the streams' chunks before it declares its token and
+# serves any: longer than a source's chunk period (0.1 s at 160 Hz in chunks of 16).
+DISCOVERY_S = 0.5
 MAX_PENDING_BYTES = 64 << 20  # per stream, besides service.queue_chunks
 BACKLOG_PER_QUEUE = 4  # samples in flight to the loop: this many times service.queue_chunks
 # A stream's chunks wait (queued, bounded) this long for the description asked from its source
@@ -121,6 +124,7 @@ class IntentService:
         self._stop: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.ready = asyncio.Event()
+        self._discovering = True  # listening to the streams before serving any (_serve)
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None, install_signals: bool = False) -> int:
@@ -150,6 +154,10 @@ class IntentService:
             declare_loop_subscriber(z, f"{prefix}/*/info", self._loop, self._on_info, self.info_backlog),
             declare_loop_subscriber(z, f"{prefix}/*/markers", self._loop, self._on_marker, self.marker_backlog),
         ]
+        # Learn the streams before taking any (their chunks reach every daemon): a joiner that
+        # knew only some would place them differently from the others (bounded loads).
+        await asyncio.sleep(DISCOVERY_S)
+        self._discovering = False
         token = z.liveliness().declare_token(daemon_token_key(prefix, self.daemon_id))
         # Ask every source that is already running for its description (late join).
         query_to_loop(z, f"{prefix}/*/info", self._loop, self._on_info)
@@ -190,8 +198,9 @@ class IntentService:
 
     # -- inputs (on the loop) -----------------------------------------------------------------
     def serves(self, stream: str) -> bool:
-        """Whether ``stream`` is ours: rendezvous hashing over the live daemons we see."""
-        return self.membership.serves(stream)
+        """Whether ``stream`` is ours: bounded-load rendezvous hashing of the streams and the
+        live daemons we see (none while we are still learning the streams)."""
+        return not self._discovering and self.membership.serves(stream)
 
     def _rebalance(self) -> None:
         """The membership changed: stop taking chunks, at once, of every stream another daemon
@@ -295,6 +304,8 @@ class IntentService:
         if stream is None:
             self.unroutable += 1
             return
+        if self.membership.see(stream, time.monotonic()):
+            self._rebalance()  # a new stream can move others (bounded loads)
         slot = self._slot(stream)
         if slot is None:
             return
@@ -405,6 +416,8 @@ class IntentService:
         now = time.time()
         svc = self.cfg.service
         prefix = self.cfg.bus.prefix
+        if self.membership.forget(time.monotonic(), svc.close_after_s):
+            self._rebalance()  # streams silent as long as it takes to close one leave the assignment
         for key, n in self.backlog.take_dropped().items():
             stream = stream_of(key, prefix)
             slot = self.streams.get(stream) if stream else None

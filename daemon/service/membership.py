@@ -2,9 +2,10 @@
 
 Every daemon declares the token ``<prefix>/daemon/<id>``; the set of those tokens is the
 membership. Each daemon watches it with a liveliness subscriber (with history) and one initial
-liveliness ``get``, and computes stream ownership with rendezvous hashing
-(:mod:`daemon.service.assignment`) over what it sees. There is no leader and no shared state:
-daemons that see the same tokens agree on every stream's owner.
+liveliness ``get``, and computes stream ownership with rendezvous hashing with bounded loads
+(:mod:`daemon.service.assignment`) over what it sees: the members, and the streams whose chunks
+it receives (every daemon receives every stream's chunks). There is no leader and no shared
+state: daemons that see the same tokens and the same streams agree on every stream's owner.
 
 :class:`Membership` is the state (no Zenoh, no asyncio); :func:`watch` connects it to a
 session, handing every change to the loop (Zenoh callbacks never block).
@@ -19,14 +20,15 @@ from collections.abc import Callable
 import zenoh
 
 from daemon.bus import Received, declare_loop_liveliness_subscriber
-from daemon.service.assignment import owner
+from daemon.service.assignment import assign
 from daemon.wire.keys import daemon_of
 
 log = logging.getLogger("intentd.membership")
 
 
 class Membership:
-    """The live daemon ids this daemon sees (always including itself).
+    """The live daemon ids this daemon sees (always including itself), the streams it knows of,
+    and the assignment of those streams to those members.
 
     Parameters
     ----------
@@ -41,6 +43,8 @@ class Membership:
         self.prefix = prefix
         self.members: set[str] = {self_id}
         self.changes = 0  # membership changes seen (joins + leaves of others)
+        self.streams: dict[str, float] = {}  # known stream -> when its last chunk came (monotonic s)
+        self._owners: dict[str, str] | None = None  # the assignment; None: recompute
 
     def apply(self, key: str, alive: bool) -> bool:
         """A token ``key`` appeared (``alive``) or vanished; True if the membership changed.
@@ -55,12 +59,42 @@ class Membership:
             return False
         (self.members.add if alive else self.members.discard)(member)
         self.changes += 1
+        self._owners = None
         log.info("daemon %s %s; members: %s", member, "joined" if alive else "left", ", ".join(sorted(self.members)))
         return True
 
+    def see(self, stream: str, now: float) -> bool:
+        """A chunk of ``stream`` arrived at ``now``; True if the stream is new (the assignment
+        may have changed: rebalance)."""
+        new = stream not in self.streams
+        self.streams[stream] = now
+        if new:
+            self._owners = None
+        return new
+
+    def forget(self, now: float, after_s: float) -> list[str]:
+        """Forget the streams without a chunk for more than ``after_s``; returns them (if any,
+        the assignment may have changed: rebalance)."""
+        gone = [s for s, t in self.streams.items() if now - t > after_s]
+        for s in gone:
+            del self.streams[s]
+        if gone:
+            self._owners = None
+        return gone
+
+    def owners(self) -> dict[str, str]:
+        """The assignment of the known streams (computed once per change of either set)."""
+        if self._owners is None:
+            self._owners = assign(self.streams, self.members)
+        return self._owners
+
     def owner(self, stream: str) -> str:
-        """The member that serves ``stream`` in this daemon's view."""
-        return owner(stream, self.members) or self.self_id
+        """The member that serves ``stream`` in this daemon's view. A stream not known yet (a
+        description before its first chunk) is placed as if it were."""
+        owners = self.owners()
+        if stream in owners:
+            return owners[stream]
+        return assign([*self.streams, stream], self.members).get(stream, self.self_id)
 
     def serves(self, stream: str) -> bool:
         return self.owner(stream) == self.self_id
