@@ -136,6 +136,8 @@ service:  # daemon behaviour
   max_streams: 256
   # worker processes on this machine; each joins the daemon membership and streams are shared by rendezvous hashing over all daemons of all machines (docs/scaling.md) (int; >= 1, <= 64)
   workers: 1
+  # how often the model file of each served stream is checked (path, size, mtime); a changed file is loaded and served without a restart, a bad one refused with its reason on the status (last_rejection); 0: only on SIGHUP (float; >= 0, <= 3600)
+  model_poll_s: 1.0
   # send WATCHDOG=1 to systemd when WATCHDOG_USEC is set (bool)
   watchdog: true
   # BLAS threads of the live path (1: scale with processes) (int; >= 1, <= 256)

@@ -181,6 +181,44 @@ def test_reload_with_good_and_corrupt_model_keeps_buffer(tmp_path):
     asyncio.run(main())
 
 
+def test_a_changed_model_file_is_served_without_a_restart_and_a_corrupt_one_refused(tmp_path):
+    """service.model_poll_s: the daemon notices a model file written anew (no SIGHUP); a corrupt
+    file is refused with its reason on the status and the model in service stays; a stream that
+    had no model at all gets the first good file."""
+
+    async def main():
+        async with running_system(tmp_path, model_poll_s=0.1) as (svc, client, _):
+            status = Collector(client, "intentd/watch/status", asyncio.get_running_loop())
+            put_info(client, "watch")
+            await asyncio.sleep(0.2)
+            client.put("intentd/watch/eeg", encode_chunk(DATA[:32], 0, 0.0, 7))
+            sess = await settle(svc, "watch")
+            assert sess.model is None and sess.error.startswith("no model")
+            save_model(tiny_model("svm"), tmp_path / "watch.npz")
+            await asyncio.sleep(0.4)
+            first = sess.model.model_id
+            assert sess.error is None and svc.model_swaps == {"ok": 1, "refused": 0}
+            save_model(tiny_model("logreg"), tmp_path / "watch.npz")
+            await asyncio.sleep(0.4)
+            assert sess.model.model_id not in ("", first) and svc.model_swaps["ok"] == 2
+            second = sess.model.model_id
+            (tmp_path / "watch.npz").write_bytes(b"PK\x03\x04 not a model")
+            await asyncio.sleep(0.4)
+            assert sess.model.model_id == second and svc.model_swaps["refused"] == 1
+            assert sess.last_rejection.startswith("model refused on file change: ")
+            await asyncio.sleep(1.2)  # refused once, not again every poll; the status says why
+            assert svc.model_swaps["refused"] == 1
+            assert status.items[-1]["last_rejection"] == sess.last_rejection
+            assert status.items[-1]["model_id"] == second
+            for i in range(32, 640, 32):  # still deciding with it
+                client.put("intentd/watch/eeg", encode_chunk(DATA[i : i + 32], i, i / 160.0, 7))
+            await settle(svc, "watch")
+            assert sess.decisions > 0 and sess.model.model_id == second
+            status.close()
+
+    asyncio.run(main())
+
+
 def test_backlog_after_a_stall_is_never_acted_on(tmp_path):
     """The daemon's loop stalls while chunks keep arriving: once it works off the backlog, every
     decision from data older than service.max_data_age_s is published as none/late and counted,

@@ -31,6 +31,12 @@ class ServiceConfig(Section):
         description="worker processes on this machine; each joins the daemon membership and streams are shared "
         "by rendezvous hashing over all daemons of all machines (docs/scaling.md)",
     )
+    model_poll_s: float = Field(
+        1.0, ge=0, le=3600,
+        description="how often the model file of each served stream is checked (path, size, mtime); a changed "
+        "file is loaded and served without a restart, a bad one refused with its reason on the status "
+        "(last_rejection); 0: only on SIGHUP",
+    )
     watchdog: bool = Field(True, description="send WATCHDOG=1 to systemd when WATCHDOG_USEC is set")
     blas_threads: int = Field(1, ge=1, le=256, description="BLAS threads of the live path (1: scale with processes)")
     fast_mode: bool = Field(

@@ -115,6 +115,8 @@ class IntentService:
         self.streams: dict[str, StreamSlot] = {}
         self.unroutable = 0  # payloads on keys that name no valid stream, or over max_streams
         self.reloads = {"ok": 0, "refused": 0}
+        self.model_swaps = {"ok": 0, "refused": 0}  # model files that changed under a served stream
+        self._model_stamps: dict[str, tuple[str, int, int] | None] = {}  # stream -> its model file's stamp
         self.publish_errors = 0  # puts that raised (e.g. the session is closing)
         self.backlog = Backlog(BACKLOG_PER_QUEUE * cfg.service.queue_chunks)
         self.info_backlog = Backlog(256)
@@ -165,6 +167,8 @@ class IntentService:
             asyncio.create_task(self._process_loop(), name="process"),
             asyncio.create_task(self._status_loop(), name="status"),
         ]
+        if self.cfg.service.model_poll_s > 0:
+            tasks.append(asyncio.create_task(self._model_watch_loop(), name="model-watch"))
         if self.notifier.watchdog_interval and self.cfg.service.watchdog:
             tasks.append(asyncio.create_task(self._watchdog_loop(), name="watchdog"))
         self.notifier.notify("READY=1", f"STATUS=serving {prefix}/*/eeg as {self.daemon_id}")
@@ -240,6 +244,7 @@ class IntentService:
         )
         if reason:
             sess.error = reason
+        self._model_stamps[stream] = self._model_stamp(stream, "")
         slot = StreamSlot(
             sess,
             self.zsession.declare_publisher(decision_key(prefix, stream), encoding=JSON),
@@ -448,6 +453,7 @@ class IntentService:
 
     def _close_stream(self, name: str) -> None:
         slot = self.streams.pop(name, None)
+        self._model_stamps.pop(name, None)
         if slot is None:
             return
         slot.decision_pub.undeclare()
@@ -484,18 +490,53 @@ class IntentService:
         registry._cache = self.models._cache  # unchanged files are not re-read
         all_ok = True
         for name, slot in self.streams.items():
-            sess = slot.session
-            subject = sess.info.subject if sess.info else ""
-            model, reason = registry.resolve(name, subject)
-            if model is None:
-                if sess.model is not None:
-                    log.error("%s: new model refused (%s); keeping %s", name, reason, sess.model.model_id[:19])
-                    sess.last_rejection = f"model refused on reload: {reason}"
-                    all_ok = False
-                continue
-            sess.set_decision(cfg.engine.decision, cfg.engine.decision.publish_every)
-            if sess.model is None or model.model_id != sess.model.model_id:
-                sess.set_model(model)
-                log.info("%s: now served by %s", name, model.model_id[:19])
+            slot.session.set_decision(cfg.engine.decision, cfg.engine.decision.publish_every)
+            all_ok &= self._swap_model(name, slot, registry, "reload")
         self.cfg, self.models = cfg, registry
         return all_ok
+
+    def _swap_model(self, name: str, slot: StreamSlot, registry: ModelRegistry, why: str) -> bool:
+        """Serve ``name`` with the model its files give now; a file that does not load is refused
+        (logged, and the stream's status says why) and the model in service stays."""
+        sess = slot.session
+        self._model_stamps[name] = self._model_stamp(name, sess.info.subject if sess.info else "", registry)
+        model, reason = registry.resolve(name, sess.info.subject if sess.info else "")
+        if model is None:
+            if sess.model is None:  # nothing in service: the stream stays in error, saying why
+                sess.error = reason
+                return self._model_stamps[name] is None  # no file at all is no refusal
+            log.error("%s: new model refused (%s); keeping %s", name, reason, sess.model.model_id[:19])
+            sess.last_rejection = f"model refused on {why}: {reason}"
+            return False
+        if sess.model is None or model.model_id != sess.model.model_id:
+            sess.set_model(model)
+            log.info("%s: now served by %s", name, model.model_id[:19])
+        return True
+
+    # -- model files ---------------------------------------------------------------------------
+    def _model_stamp(self, stream: str, subject: str, registry: ModelRegistry | None = None) -> tuple[str, int, int] | None:
+        """(path, size, mtime) of the file that would serve ``stream`` now, or None (none exists)."""
+        for path in (registry or self.models).candidates(stream, subject):
+            try:
+                st = path.stat()
+            except OSError:
+                continue
+            return str(path), st.st_size, st.st_mtime_ns
+        return None
+
+    def check_models(self) -> None:
+        """Serve each stream whose model file changed (written anew, or another candidate now
+        exists) with the new file, without a restart; a bad file is refused, the old model kept."""
+        for name, slot in list(self.streams.items()):
+            if slot.handing_over:
+                continue
+            sess = slot.session
+            if self._model_stamp(name, sess.info.subject if sess.info else "") == self._model_stamps.get(name):
+                continue
+            ok = self._swap_model(name, slot, self.models, "file change")
+            self.model_swaps["ok" if ok else "refused"] += 1
+
+    async def _model_watch_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.cfg.service.model_poll_s)
+            self.check_models()
