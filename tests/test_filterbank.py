@@ -39,7 +39,8 @@ def test_branches_are_bands_times_windows_and_default_is_one_branch():
 @pytest.mark.parametrize(("engine", "words"), [
     ({"dsp": {"bank": BANK}, "classifier": {"kind": "mdm"}}, "vector classifier"),
     ({"dsp": {"bank": BANK}, "features": {"kind": "covariance"}}, "tangent-space"),
-    ({"features": {"ensemble": ENSEMBLE}, "adaptation": {"enabled": True}}, "single branch"),
+    ({"features": {"kind": "covariance"}, "adaptation": {"enabled": True}},
+     r"engine\.adaptation\.enabled needs engine\.features\.kind: tangent"),
     ({"dsp": {"bank": [[5.0, 90.0]]}}, "sfreq/2"),
 ])
 def test_configurations_a_bank_cannot_run_are_refused(engine, words):
@@ -124,5 +125,8 @@ def test_artifact_checks_one_reference_per_branch(tmp_path):
     one = with_id(Model(m.channels, m.engine, m.reference[0], m.classifier, m.params, m.provenance))
     with pytest.raises(ArtifactError, match="branches"):
         save_model(one, tmp_path / "bad.npz")
-    with pytest.raises(ValueError, match="single branch"):
-        StreamEngine(m, 160.0, adaptation=AdaptationConfig(enabled=True))
+    # re-centring keeps one session reference per branch, starting at that branch's reference
+    live = StreamEngine(m, 160.0, adaptation=AdaptationConfig(enabled=True)).live
+    assert len(live.recenterings) == len(e.branches)
+    for rc, ref in zip(live.recenterings, m.reference, strict=True):
+        np.testing.assert_array_equal(rc.mean, (ref + ref.T) / 2)
