@@ -5,7 +5,9 @@
 Runs the in-process fetch demo (no Zenoh, no rendering) and prints JSON: ``tick_us_p50``,
 ``tick_us_p99`` (wall time of one control tick: safety, task, attractor + DLS, ruckig, MuJoCo
 substeps), ``realtime_factor`` (simulated seconds per wall second of the whole loop, decisions
-included; > 1 means faster than real time), and the fetch outcomes as a sanity check.
+included; > 1 means faster than real time), the same on CPU time (``tick_cpu_us_*``,
+``cpu_realtime_factor``: the loop's own cost, without preemption), and the fetch outcomes; it
+exits non-zero unless every fetch is delivered.
 """
 
 from __future__ import annotations
@@ -32,18 +34,21 @@ def main() -> int:
     sim = RobotSim(cfg)
     sides = args.sides.split(",")
     costs: list[int] = []
+    cpu: list[int] = []
     orig_tick = sim.tick
 
     def timed_tick() -> None:
-        t0 = time.perf_counter_ns()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         orig_tick()
         costs.append(time.perf_counter_ns() - t0)
+        cpu.append(time.thread_time_ns() - c0)
 
     sim.tick = timed_tick  # measure the real tick inside the real loop
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     summary = run_fetches(sim, sides)
-    wall = time.perf_counter() - wall0
+    wall, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
     us = np.asarray(costs) / 1000.0
+    cpu_us = np.asarray(cpu) / 1000.0
     print(
         json.dumps(
             {
@@ -51,6 +56,11 @@ def main() -> int:
                 "tick_us_p99": round(float(np.percentile(us, 99)), 1),
                 "tick_us_max": round(float(us.max()), 1),
                 "realtime_factor": round(sim.t / wall, 2),
+                # The same on CPU time: what the loop costs, without the preemption a shared
+                # machine adds to the wall-clock figures.
+                "tick_cpu_us_p50": round(float(np.percentile(cpu_us, 50)), 1),
+                "tick_cpu_us_p99": round(float(np.percentile(cpu_us, 99)), 1),
+                "cpu_realtime_factor": round(sim.t / cpu_s, 2),
                 "ticks": len(costs),
                 "control_hz": cfg.control_hz,
                 "physics_substeps": sim.substeps,

@@ -2,6 +2,7 @@
 
     python benchmarks/scaleout.py                        # 3 daemons x 24 streams (the acceptance run)
     python benchmarks/scaleout.py --streams 9 --no-robot # the CI version (tests/test_scaling_failover.py)
+    python benchmarks/scaleout.py --daemons 5 --streams 100 --no-robot --settle-timeout-s 120
 
 A real router process (``intentd router``) and ``--daemons`` real daemon processes
 (``intentd run``, ids ``node-0`` ...) on loopback; this process publishes every stream in real
@@ -206,7 +207,7 @@ class Bench:
             await self.wait(lambda: self.tokens >= set(self.ids), 60, "every daemon's token")
             publisher = asyncio.create_task(self.publish(client, stop_pub))
             settled = lambda: set(self.names) <= {s for _, s, _, _, r in self.decisions if r != "warmup"}  # noqa: E731
-            await self.wait(settled, 30, "full-window decisions on every stream")
+            await self.wait(settled, self.args.settle_timeout_s, "full-window decisions on every stream")
             log("settled; measuring the assignment")
             await asyncio.sleep(1.0)
             t0 = time.time()
@@ -403,6 +404,8 @@ def main() -> int:
     ap.add_argument("--fault", choices=["kill", "freeze"], default="kill",
                     help="SIGKILL the daemon (process lost) or SIGSTOP it (host lost: detected by the lease)")
     ap.add_argument("--verbose", action="store_true", help="show the daemons' logs")
+    ap.add_argument("--settle-timeout-s", type=float, default=30.0,
+                    help="longest wait for a full-window decision on every stream (raise it for 5 x 100 on a small machine)")
     args = ap.parse_args()
     port = free_port()
     with tempfile.TemporaryDirectory() as tmp:

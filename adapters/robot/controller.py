@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adapters.robot.kinematics import Kinematics, damped_pinv_solve, rotation_error
+from adapters.robot.kinematics import Kinematics, damped_pinv_solve, norm, rotation_error
 from adapters.robot.trajectory import Limits, limit_velocity
 from daemon.config.robot import RobotConfig
 
@@ -68,6 +68,7 @@ class TaskSpaceController:
         self.margin = np.radians(cfg.joint_limit_margin_deg)
         self.err_soft = cfg.tracking_error_soft_rad
         self.err_hard = cfg.tracking_error_hard_rad
+        self._inv_v = 1.0 / (0.95 * self.limits.v)  # joint speed over 95 % of its limit
 
     def step(
         self,
@@ -81,25 +82,25 @@ class TaskSpaceController:
         x_err = np.concatenate((p - target.pos, -rotation_error(target.rot, r)))  # x - x*
         xdot = self.A @ x_err
         # Speed caps keep the direction (scale, don't clip per axis).
-        lin, ang = np.linalg.norm(xdot[:3]), np.linalg.norm(xdot[3:])
+        lin, ang = norm(xdot[:3]), norm(xdot[3:])
         if lin > self.v_lin:
             xdot[:3] *= self.v_lin / lin
         if ang > self.v_ang:
             xdot[3:] *= self.v_ang / ang
         # Anti-wind-up: the reference is an integrator; if the real arm lags (blocked, overloaded
         # servo), stop integrating ahead of it instead of building up a large jump.
-        lag = float(np.max(np.abs(q_ref - q_meas)))
-        scale = float(np.clip((self.err_hard - lag) / (self.err_hard - self.err_soft), 0.0, 1.0))
+        lag = float(np.abs(q_ref - q_meas).max())
+        scale = min(max((self.err_hard - lag) / (self.err_hard - self.err_soft), 0.0), 1.0)
         qd, null = damped_pinv_solve(jac, xdot * scale, self.damping)
         qd = qd + null @ (self.k_null * (self.q_posture - q_ref)) * scale
         # Joint speed limit: scale the whole vector so the TCP keeps its direction.
-        ratio = np.max(np.abs(qd) / (0.95 * self.limits.v))
+        ratio = float((np.abs(qd) * self._inv_v).max())
         if ratio > 1.0:
             qd = qd / ratio
         qd = limit_velocity(q_ref, qd_ref, qdd_ref, qd, self.limits, self.margin)
         return ControlOutput(
             qd=qd,
-            pos_error=float(np.linalg.norm(x_err[:3])),
-            rot_error=float(np.linalg.norm(x_err[3:])),
+            pos_error=norm(x_err[:3]),
+            rot_error=norm(x_err[3:]),
             windup_scale=scale,
         )

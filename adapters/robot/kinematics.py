@@ -6,8 +6,11 @@ one, so kinematics runs on its own MjData: it never disturbs the simulation.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
+from scipy.linalg.lapack import dgesdd
 
 from adapters.robot.scene import SceneInfo
 
@@ -19,8 +22,9 @@ class Kinematics:
         self.model = model
         self.info = info
         self._data = mujoco.MjData(model)
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
+        # mj_jacSite writes the two halves of one (6, nv) buffer: [linear; angular] rows.
+        self._jac6 = np.zeros((6, model.nv))
+        self._jacp, self._jacr = self._jac6[:3], self._jac6[3:]
 
     def _set(self, q: np.ndarray) -> None:
         self._data.qpos[self.info.qpos] = q
@@ -37,7 +41,7 @@ class Kinematics:
         self._set(q)
         mujoco.mj_comPos(self.model, self._data)  # mj_jacSite needs the com-based frames
         mujoco.mj_jacSite(self.model, self._data, self._jacp, self._jacr, self.info.tcp)
-        jac = np.vstack((self._jacp[:, self.info.dof], self._jacr[:, self.info.dof]))
+        jac = self._jac6[:, self.info.dof]
         s = self.info.tcp
         return self._data.site_xpos[s].copy(), self._data.site_xmat[s].reshape(3, 3).copy(), jac
 
@@ -45,9 +49,10 @@ class Kinematics:
 def rotation_error(r_target: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Rotation vector (world frame) that turns ``r`` into ``r_target``: log(R* R^T)."""
     re = r_target @ r.T
-    cos = np.clip((np.trace(re) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
-    skew = np.array([re[2, 1] - re[1, 2], re[0, 2] - re[2, 0], re[1, 0] - re[0, 1]])
+    # Scalars in plain floats: twice per control tick, numpy's per-call cost was most of it.
+    (a, b, c), (d, e, f), (g, h, i) = re.tolist()
+    angle = math.acos(min(max((a + e + i - 1.0) / 2.0, -1.0), 1.0))
+    skew = np.array([h - f, c - g, d - b])
     if angle < 1e-9:
         return 0.5 * skew
     if np.pi - angle < 1e-6:
@@ -56,7 +61,12 @@ def rotation_error(r_target: np.ndarray, r: np.ndarray) -> np.ndarray:
         k = int(np.argmax(axis))
         axis = np.sign(re[k] + re[:, k] + 1e-12) * axis
         return angle * axis / np.linalg.norm(axis)
-    return angle / (2.0 * np.sin(angle)) * skew
+    return angle / (2.0 * math.sin(angle)) * skew
+
+
+def norm(v: np.ndarray) -> float:
+    """Euclidean norm of a short vector as a float (``np.linalg.norm`` costs ~3 us a call)."""
+    return math.hypot(*v.tolist())
 
 
 def damped_pinv_solve(jac: np.ndarray, xdot: np.ndarray, damping: float) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +76,10 @@ def damped_pinv_solve(jac: np.ndarray, xdot: np.ndarray, damping: float) -> tupl
     J^# J is not a projector; using it would leak the posture term into the task space and leave
     a steady-state error of millimetres).
     """
-    u, s, vt = np.linalg.svd(jac, full_matrices=False)
+    # LAPACK's gesdd directly, as np.linalg.svd calls it, without its wrapper's checks (~20 us).
+    u, s, vt, info = dgesdd(jac, full_matrices=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"SVD did not converge (gesdd info {info})")
     qdot = vt.T @ ((s / (s * s + damping * damping)) * (u.T @ xdot))
     null = np.eye(jac.shape[1]) - vt.T @ vt
     return qdot, null

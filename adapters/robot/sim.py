@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from adapters.robot.controller import Pose, TaskSpaceController, joint_limits
-from adapters.robot.kinematics import Kinematics, rotation_error
+from adapters.robot.kinematics import Kinematics, norm, rotation_error
 from adapters.robot.safety import SafetyMonitor
 from adapters.robot.scene import SIDES, load_model
 from adapters.robot.task import FetchTask, Observation
@@ -109,6 +109,7 @@ class RobotSim:
         self.tcp_speed = 0.0
         self._acc = np.zeros(self.model.nv)
         self._tau = np.zeros(self.model.nv)
+        self._pads = {int(p) for p in self.info.pads}
         self._reset_world()
 
     # --- world --------------------------------------------------------------------------
@@ -150,14 +151,17 @@ class RobotSim:
     def holding(self, side: str | None = None) -> bool:
         """Both finger pads touch the object (of ``side``, or either)."""
         sides = SIDES if side is None else (side,)
-        d, pads = self.data, self.info.pads
-        if d.ncon == 0:
+        d = self.data
+        n = d.ncon
+        if n == 0:
             return False
-        g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
+        # A dozen contacts: plain sets beat numpy's per-call cost (checked every tick of a fetch).
+        contact = d.contact
+        pairs = list(zip(contact.geom1[:n].tolist(), contact.geom2[:n].tolist(), strict=True))
         for s in sides:
             g = self.info.object_geom[s]
-            other = np.concatenate((g2[g1 == g], g1[g2 == g]))
-            if np.isin(pads, other).all():
+            touching = {b for a, b in pairs if a == g} | {a for a, b in pairs if b == g}
+            if self._pads <= touching:
                 return True
         return False
 
@@ -207,7 +211,7 @@ class RobotSim:
         return Observation(
             t=self.task_clock,
             tcp_pos=d.site_xpos[i.tcp].copy(),
-            rot_error=float(np.linalg.norm(rotation_error(self.task_rot, rot))),
+            rot_error=norm(rotation_error(self.task_rot, rot)),
             tcp_speed=self.tcp_speed,
             holding=self.holding(self.task.side) if self.task.side else False,
             objects={s: self.object_pos(s) for s in SIDES},
@@ -228,7 +232,7 @@ class RobotSim:
                     # Resuming after a stop: if the arm was pushed away meanwhile, restart the
                     # reference where the arm is (at rest) instead of snapping back to it.
                     q_meas = d.qpos[i.qpos]
-                    if np.max(np.abs(self.traj.q - q_meas)) > self.cfg.tracking_error_soft_rad:
+                    if np.abs(self.traj.q - q_meas).max() > self.cfg.tracking_error_soft_rad:
                         self.traj.reset(q_meas.copy())
                 self.task_clock += self.dt
                 cmd = self.task.update(self._observe())
@@ -236,7 +240,7 @@ class RobotSim:
                 target = Pose(cmd.target_pos, self.task_rot)
                 q_meas = d.qpos[i.qpos]
                 out = self.controller.step(self.traj.q, self.traj.qd, self.traj.qdd, target, q_meas)
-                lag = float(np.max(np.abs(self.traj.q - q_meas)))
+                lag = float(np.abs(self.traj.q - q_meas).max())
                 if lag > self.cfg.tracking_error_hard_rad:
                     raise RuntimeError(f"tracking error {lag:.3f} rad exceeds the hard limit")
                 gentle = cmd.phase in GENTLE_PHASES
@@ -265,7 +269,7 @@ class RobotSim:
         for _ in range(self.substeps):
             mujoco.mj_step(self.model, d)
         tcp = d.site_xpos[i.tcp]
-        self.tcp_speed = float(np.linalg.norm(tcp - self._tcp_prev)) / self.dt
+        self.tcp_speed = norm(tcp - self._tcp_prev) / self.dt
         self._tcp_prev = tcp.copy()
         if self.telemetry is not None:
             tl = self.telemetry

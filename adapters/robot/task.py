@@ -13,6 +13,7 @@ and ruckig make the switch smooth); once the fingers close, decisions are ignore
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,7 +102,7 @@ class FetchTask:
     def _reached(self, obs: Observation) -> bool:
         c = self.cfg
         return (
-            float(np.linalg.norm(obs.tcp_pos - self.target)) < c.position_tolerance_m
+            math.hypot(*(obs.tcp_pos - self.target).tolist()) < c.position_tolerance_m
             and obs.rot_error < c.orientation_tolerance_rad
             and obs.tcp_speed < c.settle_speed_m_s
         )
