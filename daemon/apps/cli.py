@@ -13,6 +13,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("daemon.apps.router_app", "run an in-process Zenoh router (for setups without zenohd)"),
     "check-config": ("daemon.apps.check_config_app", "validate a config.yaml without starting"),
     "train": ("daemon.apps.train_app", "train a per-subject model artifact"),
+    "calibrate": ("daemon.apps.calibrate_app", "record cued trials of a live stream, train, and hand the model to the daemon"),
     "evaluate": ("daemon.apps.evaluate_app", "stream held-out data through the live path and score it"),
     "report": ("daemon.apps.report_app", "the study's analyses: tables, plots, HTML/Markdown report"),
     "record": ("daemon.apps.record_app", "record a stream's EEG, markers and mocap from Zenoh"),

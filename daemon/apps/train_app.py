@@ -53,6 +53,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "block CV among whole pipelines (window ensemble and filter bank included)")
     parser.add_argument("--pipeline-channels", default="sensorimotor",
                         help="channel set of the candidate pipelines (--select pipelines): all, sensorimotor, regions")
+    parser.add_argument("--prior-subjects", default="auto", metavar="auto|none|N,N",
+                        help="EEGMMIDB subjects whose re-centred windows may be pooled with this subject's "
+                             "(a cross-subject prior; leave-one-run-out CV chooses its weight or none). auto: "
+                             f"every other subject with the prior runs under --prior-data-path, at most "
+                             f"{MAX_PRIOR_SUBJECTS} (grid search, two or more training runs)")
+    parser.add_argument("--prior-data-path", metavar="DIR",
+                        help="where the prior subjects are (default: --data-path with --dataset eegmmidb, "
+                             "else no prior)")
+    parser.add_argument("--prior-runs", default=None, metavar="R,R",
+                        help="the prior subjects' runs (default: --runs with --dataset eegmmidb, else 3,7)")
+    add_search_arguments(parser)
+
+
+def add_search_arguments(parser: argparse.ArgumentParser) -> None:
+    """The grid search's and the rest stage's options (``intentd train --select grid`` and
+    ``intentd calibrate``)."""
     d = SearchSpace()
     parser.add_argument("--channel-sets", default=",".join(d.channel_sets),
                         help="channel sets to search: all, sensorimotor, regions")
@@ -71,16 +87,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate bands of the rest stage's own branch, chosen by grouped CV against the "
                              "left/right features (e.g. 8-30,4-40; default: none, the rest stage reads the "
                              "left/right features)")
-    parser.add_argument("--prior-subjects", default="auto", metavar="auto|none|N,N",
-                        help="EEGMMIDB subjects whose re-centred windows may be pooled with this subject's "
-                             "(a cross-subject prior; leave-one-run-out CV chooses its weight or none). auto: "
-                             f"every other subject with the prior runs under --prior-data-path, at most "
-                             f"{MAX_PRIOR_SUBJECTS} (grid search, two or more training runs)")
-    parser.add_argument("--prior-data-path", metavar="DIR",
-                        help="where the prior subjects are (default: --data-path with --dataset eegmmidb, "
-                             "else no prior)")
-    parser.add_argument("--prior-runs", default=None, metavar="R,R",
-                        help="the prior subjects' runs (default: --runs with --dataset eegmmidb, else 3,7)")
     parser.add_argument("--cue-offset", type=float, default=0.0, metavar="S",
                         help="cued mode's live cue relative to each left/right event, in s: 0 when those markers "
                              "are the cues, the go delay when go markers are (intentd protocol --go-after)")
@@ -124,6 +130,13 @@ def space_of(args: argparse.Namespace) -> SearchSpace:
     )
 
 
+def train_grid(recordings, engine, args: argparse.Namespace, provenance: dict, sources=None):
+    """``train_subject`` with the options of :func:`add_search_arguments` and a progress bar."""
+    return train_subject(recordings, engine, space_of(args), provenance, progress_bar("search"),
+                         rest=not args.no_rest, cue_offset_s=args.cue_offset,
+                         rest_bands=_bands(args.rest_bands) if args.rest_bands else (), prior_sources=sources)
+
+
 def run(args: argparse.Namespace) -> int:
     engine = load_config(args.config).engine
     try:  # before the training, so that a path that cannot be written does not waste it
@@ -141,11 +154,8 @@ def run(args: argparse.Namespace) -> int:
             pipes = tuple(replace(p, channels=args.pipeline_channels) for p in DEFAULT_PIPELINES)
             st = train_selected(recordings, engine, pipes, prov, progress_bar("select"))
         else:
-            sources = prior_sources(args)
             try:
-                st = train_subject(recordings, engine, space_of(args), prov, progress_bar("search"),
-                                   rest=not args.no_rest, cue_offset_s=args.cue_offset,
-                                   rest_bands=_bands(args.rest_bands) if args.rest_bands else (), prior_sources=sources)
+                st = train_grid(recordings, engine, args, prov, prior_sources(args))
             except PriorError as exc:
                 raise SystemExit(f"intentd: error: prior: {exc}") from None
     model_id = save_model(st.result.model, args.out)
