@@ -191,9 +191,10 @@ class StreamEngine:
 
     ``artifact`` / ``adaptation`` override the model's ``engine.artifact`` / ``engine.adaptation``
     (every branch gets its own potato and reference). With both disabled the live path is the
-    plain engine's, bit for bit. Their state lives in ``self.live``, which travels with ``self.cov``: an engine given another engine's
-    ``cov`` (a model hot reload keeping the signal state) adopts that state only when the model
-    (``model_id``) and these settings are the same; otherwise it starts afresh.
+    plain engine's, bit for bit. Their state lives in ``self.live``, which travels with
+    ``self.cov``: an engine given another engine's ``cov`` (a model hot reload keeping the
+    signal state) adopts that state only when the model (``model_id``) and these settings are
+    the same; otherwise it starts afresh.
     """
 
     def __init__(

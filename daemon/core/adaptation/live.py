@@ -129,14 +129,14 @@ class LiveAdaptation:
                 if rec.update(logm[:, k], proba, accepted) is not None:
                     self.isqrt[k] = rec.isqrt
 
-    def advance(self, n: int) -> int:
-        """``n`` more output samples, of which the first ``r`` (returned) finish the current
-        block (committed when ``r`` reaches its end); ``n`` when the block does not end."""
-        r = min(n, self.every - self.position % self.every)
-        self.position += r
+    def advance(self, n: int) -> None:
+        """``n`` more output samples, at most to the end of the current block; the state learns
+        from the block's windows when it ends."""
+        if not 0 <= n <= self.every - self.position % self.every:
+            raise ValueError(f"{n} samples do not fit in the current block")
+        self.position += n
         if self.position % self.every == 0:
             self.commit()
-        return r
 
     def run(self, covs: np.ndarray, index: np.ndarray, evaluator: ProbabilityModel
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
