@@ -48,6 +48,9 @@ def test_demo_acts_on_the_trials_and_never_during_rest(demo_run):
     assert summary["daemon_status"]["samples_dropped"] == {}
     assert (out / "probabilities.png").stat().st_size > 10_000
     assert json.loads(proc.stdout)["trials"] == summary["trials"]
+    # The operator's page was served while it ran, and the demo said where.
+    assert summary["monitor"].startswith("http://127.0.0.1:")
+    assert f"the operator's page is at {summary['monitor']}" in proc.stderr
     if os.environ.get("MUJOCO_GL", "osmesa") == "osmesa" and (missing := osmesa_missing()):
         # The demo ran and said why the video is missing; only the GIF goes unchecked.
         assert "libosmesa6" in summary["video_error"] and not (out / "robot.gif").exists()

@@ -11,7 +11,9 @@ The daemon is its own process (``intentd run`` on ``--out``/daemon.yaml, its log
 this process, and the EEG processing runs beside them on the other core. Live decisions and
 robot state are shown on stderr; at the end a summary (accuracy, latency, fetches, the
 outcome metrics of the directives) is printed as JSON and written with a GIF/MP4 of the robot
-and a plot of the probabilities against the cues.
+and a plot of the probabilities against the cues. From the start it serves the operator's page
+(``intentd monitor``'s, on ``monitor.port`` or a free port when that is taken) and prints its
+address; ``--no-monitor`` turns it off.
 
 The robot acts only on directives. ``--mode cued`` (the default, the study's online protocol):
 the source publishes a ``go`` cue at each movement onset and the daemon answers each go cue
@@ -57,6 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", default="robot.gif", help="robot video file name in --out ('' to skip)")
     p.add_argument("--config", default=None, help="config.yaml (the bus section is replaced by loopback)")
     p.add_argument("--quiet", action="store_true", help="no live display")
+    p.add_argument("--no-monitor", action="store_true",
+                   help="do not serve the operator's page (intentd monitor, on monitor.host:monitor.port)")
     p.add_argument("--mode", choices=["cued", "self-paced"], default="cued",
                    help="cued: one directive per go cue (the study's protocol); self-paced: a directive "
                         "whenever the decision policy commits")
@@ -320,6 +324,19 @@ def stop_daemon(proc: subprocess.Popen, out: Path, timeout: float = 10.0) -> Non
         raise RuntimeError(f"the daemon exited with {proc.returncode}: {log_tail(out)}")
 
 
+async def start_demo_monitor(cfg, session):
+    """The operator's page on ``monitor.port``, or on any free port when that one is taken."""
+    from daemon.monitor import start_monitor
+
+    try:
+        return await start_monitor(cfg, session)
+    except OSError as exc:
+        print(f"intentd demo: monitor port {cfg.monitor.port} unavailable ({exc.strerror or exc}); using a free one",
+              file=sys.stderr)
+        return await start_monitor(cfg.model_copy(update={"monitor": cfg.monitor.model_copy(update={"port": 0})}),
+                                   session)
+
+
 def log_tail(out: Path, n: int = 2000) -> str:
     try:
         return (out / "daemon.log").read_text(errors="replace")[-n:]
@@ -349,7 +366,13 @@ async def demo(args: argparse.Namespace) -> dict:
     stop_source = threading.Event()
     source_thread: threading.Thread | None = None
     daemon_proc: subprocess.Popen | None = None
+    monitor = None
     try:
+        if not args.no_monitor:  # first, so that the page can be opened while the calibration trains
+            sessions.append(open_session(bus))
+            monitor = await start_demo_monitor(base.model_copy(update={"bus": bus}), sessions[-1])
+            print(f"intentd demo: the operator's page is at {monitor.url} (open it in a browser)", file=sys.stderr,
+                  flush=True)
         # Calibration uses every 16th window: neighbours are near-duplicates (see docs/performance.md).
         calib = base.engine.model_copy(update={"features": base.engine.features.model_copy(update={"train_stride": 16})})
         gen = None
@@ -362,8 +385,9 @@ async def demo(args: argparse.Namespace) -> dict:
             _progress("calibration: recording", 0.0)
             calibration = record_calibration(gen, args.calibration_trials)
             _progress("calibration: recording", 1.0)
-        model_path = Path(args.model) if args.model else (
-            calibrate_eegmmidb(args.data_path, args.subject, base.engine, out) if gen is None
+        # In a thread: the loop keeps serving the operator's page while the calibration trains.
+        model_path = Path(args.model) if args.model else await asyncio.to_thread(
+            lambda: calibrate_eegmmidb(args.data_path, args.subject, base.engine, out) if gen is None
             else calibrate_synthetic(calibration, calib, out, gen.config.movement_delay_s))
         cued = args.mode == "cued"
         # Cued: the synthetic source's go cues are the cues (its left/right markers instruct);
@@ -486,9 +510,12 @@ async def demo(args: argparse.Namespace) -> dict:
                                           "apt-get install libosmesa6, or MUJOCO_GL=egl with libegl1)")
                 print(f"intentd demo: video skipped: {summary['video_error']}", file=sys.stderr)
         summary["plot"] = str(out / "probabilities.png")
+        summary["monitor"] = monitor.url if monitor is not None else None
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
     finally:
+        if monitor is not None:
+            await monitor.close()
         stop_source.set()
         if source_thread is not None:
             source_thread.join(timeout=5)
