@@ -175,6 +175,17 @@ def test_malformed_messages_on_every_key_are_counted_and_dropped(key, payload):
     assert after["streams"]["s1"]["trace"] == before["streams"]["s1"]["trace"]
 
 
+def test_a_stream_that_disappears_goes_stale_then_is_forgotten():
+    state = fed_state()  # its last chunk came at 1.0
+    assert not state.snapshot(2.0)["streams"]["s1"]["eeg"]["stale"]
+    state.tick(20.0)
+    assert state.snapshot(20.0)["streams"]["s1"]["eeg"]["stale"]
+    state.tick(10.5 + 301.0)  # 5 minutes without a message of it: its place is freed
+    assert state.snapshot(311.5)["streams"] == {}
+    state.ingest("intentd/s1/decision", decision("s1", 400.0, 0.5), received=400.0)
+    assert list(state.snapshot(400.0)["streams"]) == ["s1"]
+
+
 def test_streams_are_bounded():
     state = MonitorState(MonitorConfig(max_streams=3))
     for k in range(10):

@@ -161,5 +161,14 @@ def test_the_page_shows_stream_decoder_directives_robot_and_quality(system, tmp_
         assert any("no daemon" in e for e in events) and any("served by d1" in e for e in events), events
         wait_for("decisions again", lambda: browser.execute_script(PAGE)["points"] != points_before, 15,
                  logs=every_log)
+        # The monitor restarts: the open page says so, reconnects by itself and shows the stream again.
+        procs["monitor"].send_signal(signal.SIGTERM)
+        assert procs["monitor"].wait(10) == 0
+        wait_for("the page noticing", lambda: browser.execute_script(PAGE)["conn"] == "reconnecting", 5,
+                 logs=every_log)
+        procs["monitor"] = start(["monitor", "--config", str(path)], logs["monitor"])
+        wait_for("the page live again with the stream",
+                 lambda: (p := browser.execute_script(PAGE)) and p["conn"] == "live" and p["points"] > 0
+                 and p["served"] == "served by d1", 30, logs=every_log)
     for name in ("monitor", "robot", "source"):
         assert procs[name].poll() is None, f"{name} exited: {logs[name].read_text()[-2000:]}"
