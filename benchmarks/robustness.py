@@ -259,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         futures = {s: pool.submit(subject_report, (s, a.data, a.pipeline, a.artifact_every, not a.no_prior))
                    for s in subjects}
         for s, f in futures.items():  # progress on stderr (each report too, kept if a later one fails)
-            print(f"subject {s} done ({time.perf_counter() - t0:.0f} s): {json.dumps(table({s: f.result()}))}",
-                  file=sys.stderr, flush=True)
+            row = json.dumps(table({s: f.result()}))
+            print(f"subject {s} done ({time.perf_counter() - t0:.0f} s): {row}", file=sys.stderr, flush=True)
     per_subject = {str(s): f.result() for s, f in futures.items()}
     mean, rows = summarise(per_subject), table(per_subject)
     print(json.dumps({"pipeline": a.pipeline, "prior": a.pipeline == "search" and not a.no_prior, "jobs": a.jobs,
