@@ -25,6 +25,7 @@ from daemon.config import ConfigError, RobotConfig, load_config
 from daemon.core.model import ArtifactError, load_model
 from daemon.core.model.artifact import _content_id, _sha
 from daemon.wire import (
+    Calibration,
     Decision,
     Directive,
     EStop,
@@ -137,6 +138,12 @@ EXAMPLES: dict[str, tuple[type, dict[str, Any]]] = {
                                  "stopped": False, "reason": None}),
     "status": (Status, {"version": 1, "type": "status", "stream": "s01", "state": "running", "samples_in": 5,
                         "samples_dropped": {"gap": 0}, "chunks_rejected": {}, "latency_ms": {"p50": 0.9}}),
+    "calibration": (Calibration, {"version": 1, "type": "calibration", "stream": "s01", "state": "done",
+                                  "trials_done": 40, "trials": 40, "model_id": "sha256:x", "cv_accuracy": 0.7,
+                                  "settings": {"channels": "sensorimotor", "band": [5.0, 15.0], "rest_stage": True,
+                                               "threshold": None},
+                                  "expected": {"cued_directive_accuracy": 0.6, "study_decision_accuracy": None},
+                                  "error": None, "t": 1.0}),
 }
 
 
@@ -352,6 +359,7 @@ MONITOR_KEYS = {  # leaf -> (key, template of a valid message, or None for an EE
     "robot_state": ("intentd/robot/state", {**EXAMPLES["robot_state"][1],
                                             "fetch": {"n": 1, "side": "left", "outcome": "running", "t_start": 2.0}}),
     "estop": ("intentd/robot/estop", EXAMPLES["estop"][1]),
+    "calibration": ("intentd/s01/calibration", EXAMPLES["calibration"][1]),
     "token": ("intentd/daemon/d1", None),
 }
 

@@ -56,8 +56,10 @@ def test_calibrate_writes_a_model_the_running_daemon_serves(tmp_path, endpoint):
     path.write_text(yaml.safe_dump(cfg))
     logs = [tmp_path / f"{n}.log" for n in ("daemon", "source", "calibrate")]
     client = open_session(BusConfig(mode="client", connect=[endpoint], multicast_scouting=False))
-    status, directives = [], []
-    subs = [client.declare_subscriber(f"intentd/{STREAM}/status", lambda s: status.append(json.loads(s.payload.to_bytes()))),
+    status, directives, progress = [], [], []
+    subs = [client.declare_subscriber(f"intentd/{STREAM}/calibration",
+                                      lambda s: progress.append(json.loads(s.payload.to_bytes()))),
+            client.declare_subscriber(f"intentd/{STREAM}/status", lambda s: status.append(json.loads(s.payload.to_bytes()))),
             client.declare_subscriber(f"intentd/{STREAM}/directive",
                                       lambda s: directives.append(json.loads(s.payload.to_bytes())))]
     procs = [start(["run", "--config", str(path)], logs[0]),
@@ -81,6 +83,12 @@ def test_calibrate_writes_a_model_the_running_daemon_serves(tmp_path, endpoint):
         assert result["settings"]["rest_stage"] and 0.0 <= result["expected"]["cued_directive_accuracy"] <= 1.0
         assert "CV accuracy" in cal.stderr
         assert not list(models.glob("*.tmp"))  # written through a temporary file and os.replace
+        # Its progress and result went on the bus for the operator's page.
+        states = [m["state"] for m in progress]
+        assert states[0] == "recording" and "training" in states and states[-1] == "done", states
+        assert progress[-1]["model_id"] == result["model_id"] and progress[-1]["cv_accuracy"] == result["cv_accuracy"]
+        assert progress[-1]["expected"] == result["expected"]
+        assert [m["trials_done"] for m in progress if m["state"] == "recording"][-1] == 12
         model_id = result["model_id"]
         # The running daemon (never restarted) serves it, and directives of it follow.
         until("the daemon serving the calibrated model",

@@ -22,7 +22,7 @@ from daemon.core.model import ArtifactError, load_model
 from daemon.wire import Decision, WireError, decode_chunk, decode_json, encode_chunk
 from fuzz.targets import TARGETS
 
-FAST = ["chunk", "info", "marker", "decision", "directive", "estop", "robot_state", "status", "robot_commands", "monitor"]
+FAST = ["chunk", "info", "marker", "decision", "directive", "estop", "robot_state", "status", "calibration", "robot_commands", "monitor"]
 SLOW = ["config", "config_bytes", "model_file", "model_registry"]  # a file per input
 
 

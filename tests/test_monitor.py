@@ -136,6 +136,16 @@ def test_a_gap_inside_the_window_marks_every_channel():
     assert set(state.snapshot(11.0)["streams"]["s1"]["quality"]["states"]) == {"nan"}
 
 
+def test_the_calibration_of_a_stream_is_shown():
+    state = fed_state()
+    msg = {"version": 1, "type": "calibration", "stream": "s1", "state": "done", "trials_done": 40, "trials": 40,
+           "model_id": "sha256:abc", "cv_accuracy": 0.71, "settings": {"channels": "sensorimotor", "window": 320},
+           "expected": {"cued_directive_accuracy": 0.6}, "t": 5.0}
+    assert state.ingest("intentd/s1/calibration", json.dumps(msg).encode(), received=11.0) == "ok"
+    shown = state.snapshot(11.0)["streams"]["s1"]["calibration"]
+    assert shown["cv_accuracy"] == 0.71 and shown["settings"]["window"] == 320.0 and shown["state"] == "done"
+
+
 def test_a_daemon_that_vanishes_leaves_its_streams_without_a_daemon():
     state = fed_state()
     state.tick(11.0)
@@ -156,7 +166,7 @@ def test_a_daemon_that_vanishes_leaves_its_streams_without_a_daemon():
 
 @pytest.mark.parametrize("key", ["intentd/s1/eeg", "intentd/s1/info", "intentd/s1/markers", "intentd/s1/decision",
                                  "intentd/s1/directive", "intentd/s1/status", "intentd/daemon/d1/streams",
-                                 "intentd/robot/state", "intentd/robot/estop"])
+                                 "intentd/robot/state", "intentd/robot/estop", "intentd/s1/calibration"])
 @pytest.mark.parametrize("payload", [b"", b"\xff\xfe", b"[1, 2]", b'{"version": 1}', b"IEEG" + b"\0" * 40,
                                      b'{"version": 1, "type": "status", "stream": "s1", "state": "running", "t": NaN}'])
 def test_malformed_messages_on_every_key_are_counted_and_dropped(key, payload):

@@ -6,7 +6,8 @@ the source (``--cues source``: a source that runs its own protocol, such as ``in
 Then it trains as ``intentd train`` does (the same grid search, rest stage and decision levels
 by CV, with a progress bar) and writes ``<service.model_dir>/<stream>.npz`` atomically: the
 running daemon serves it within ``service.model_poll_s``, without a restart. At the end it
-prints the CV accuracy, the chosen settings and the outcome metrics CV expects.
+prints the CV accuracy, the chosen settings and the outcome metrics CV expects. Its progress
+and result go on ``<prefix>/<stream>/calibration`` too, which the operator's page shows.
 """
 
 from __future__ import annotations
@@ -106,15 +107,36 @@ def publish_cues(session, key: str, cues, stop: threading.Event) -> None:
         pub.undeclare()
 
 
-def record(args: argparse.Namespace, cfg, out: Path) -> Path:
+class Announcer:
+    """Puts :class:`~daemon.wire.Calibration` messages on ``<prefix>/<stream>/calibration``."""
+
+    def __init__(self, session, prefix: str, stream: str, trials: int) -> None:
+        from daemon.wire.keys import calibration_key
+
+        self.session, self.key, self.stream, self.trials = session, calibration_key(prefix, stream), stream, trials
+        self.last: tuple | None = None
+
+    def __call__(self, state: str, done: int, **result) -> None:
+        from daemon.wire import Calibration
+
+        if (state, done) == self.last and not result:
+            return
+        self.last = (state, done)
+        msg = Calibration(stream=self.stream, state=state, trials_done=done, trials=self.trials, t=time.time(),
+                          **result)
+        try:
+            self.session.put(self.key, msg.encode())
+        except Exception as exc:  # noqa: BLE001 - the page's copy is a courtesy; the calibration goes on
+            print(f"intentd calibrate: could not publish the progress: {exc}", file=sys.stderr)
+
+
+def record(args: argparse.Namespace, session, bus, out: Path, announce: Announcer) -> Path:
     """Record ``args.trials`` trials of the stream into ``out``; returns ``out``."""
     import daemon.progress as progress
-    from daemon.bus import open_session
     from daemon.offline.protocol import PRESETS, schedule
     from daemon.offline.recorder import Recorder
     from daemon.wire.keys import eeg_key, markers_key
 
-    bus = cfg.bus.with_overrides(args.connect, args.mode)
     cues = None
     if args.cues == "protocol":
         rest, action = PRESETS[args.preset]
@@ -124,40 +146,37 @@ def record(args: argparse.Namespace, cfg, out: Path) -> Path:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     timeout = args.timeout if args.timeout is not None else 30.0 * args.trials
-    session = open_session(bus)
     watch = Progress()
+    subs = [session.declare_subscriber(eeg_key(bus.prefix, args.stream), watch.on_eeg),
+            session.declare_subscriber(markers_key(bus.prefix, args.stream), watch.on_marker)]
+    rec = Recorder(session, bus.prefix, args.stream, out)
+    cue_thread = None
+    if cues is not None:
+        cue_thread = threading.Thread(target=publish_cues, daemon=True,
+                                      args=(session, markers_key(bus.prefix, args.stream), cues, stop))
+        cue_thread.start()
+    print(f"intentd calibrate: recording {args.trials} trials of {bus.prefix}/{args.stream} into {out}"
+          f" ({'cues published here' if cues is not None else 'cues from the source'})", file=sys.stderr)
+    deadline = time.monotonic() + timeout
     try:
-        subs = [session.declare_subscriber(eeg_key(bus.prefix, args.stream), watch.on_eeg),
-                session.declare_subscriber(markers_key(bus.prefix, args.stream), watch.on_marker)]
-        rec = Recorder(session, bus.prefix, args.stream, out)
-        cue_thread = None
-        if cues is not None:
-            cue_thread = threading.Thread(target=publish_cues, daemon=True,
-                                          args=(session, markers_key(bus.prefix, args.stream), cues, stop))
-            cue_thread.start()
-        print(f"intentd calibrate: recording {args.trials} trials of {bus.prefix}/{args.stream} into {out}"
-              f" ({'cues published here' if cues is not None else 'cues from the source'})", file=sys.stderr)
-        deadline = time.monotonic() + timeout
-        try:
-            while not stop.is_set() and not rec.failed:
-                done = watch.done(args.trials)
-                progress.step("calibration: recording trials", done / args.trials)
-                if done >= args.trials:
-                    break
-                if time.monotonic() > deadline:
-                    raise SystemExit(f"intentd calibrate: error: {done} of {args.trials} trials recorded in "
-                                     f"{timeout:g} s (no EEG on {eeg_key(bus.prefix, args.stream)}, or no "
-                                     f"left/right cues on {markers_key(bus.prefix, args.stream)}?)")
-                stop.wait(0.2)
-        finally:
-            stop.set()
-            if cue_thread is not None:
-                cue_thread.join(5)
-            for s in subs:
-                s.undeclare()
-            rec.close()
+        while not stop.is_set() and not rec.failed:
+            done = watch.done(args.trials)
+            progress.step("calibration: recording trials", done / args.trials)
+            announce("recording", min(done, args.trials))
+            if done >= args.trials:
+                break
+            if time.monotonic() > deadline:
+                raise SystemExit(f"intentd calibrate: error: {done} of {args.trials} trials recorded in "
+                                 f"{timeout:g} s (no EEG on {eeg_key(bus.prefix, args.stream)}, or no "
+                                 f"left/right cues on {markers_key(bus.prefix, args.stream)}?)")
+            stop.wait(0.2)
     finally:
-        session.close()
+        stop.set()
+        if cue_thread is not None:
+            cue_thread.join(5)
+        for s in subs:
+            s.undeclare()
+        rec.close()
     if rec.error:
         raise SystemExit(f"intentd calibrate: error: {rec.error}")
     if watch.done(args.trials) < args.trials:
@@ -195,6 +214,7 @@ def summary(model, path: Path, model_id: str, trials: int, seconds: float) -> di
 def run(args: argparse.Namespace) -> int:
     from threadpoolctl import threadpool_limits
 
+    from daemon.bus import open_session
     from daemon.config import ConfigError, load_config
     from daemon.core.model import save_model
     from daemon.offline.recorder import load_recording
@@ -218,17 +238,30 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"intentd calibrate: error: {model_dir}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    record(args, cfg, out)
-    recording = load_recording(out)
-    n = sum(e.label in ("left", "right") for e in recording.events)
-    print(f"training on {n} trials ({recording.n_samples / recording.sfreq:.0f} s of {len(recording.channels)} "
-          "channels)", file=sys.stderr)
-    prov = {"dataset": "recording", "subject": recording.subject, "source": str(out), "calibration": True}
-    t0 = time.perf_counter()
-    with threadpool_limits(1):
-        st = train_grid([recording], cfg.engine, args, prov)
-    model_id = save_model(st.result.model, target)  # a temporary file, then os.replace: atomic
-    result = summary(st.result.model, target, model_id, n, time.perf_counter() - t0)
+    bus = cfg.bus.with_overrides(args.connect, args.mode)
+    session = open_session(bus)
+    announce = Announcer(session, bus.prefix, args.stream, args.trials)
+    try:
+        try:
+            record(args, session, bus, out, announce)
+            recording = load_recording(out)
+            n = sum(e.label in ("left", "right") for e in recording.events)
+            print(f"training on {n} trials ({recording.n_samples / recording.sfreq:.0f} s of "
+                  f"{len(recording.channels)} channels)", file=sys.stderr)
+            announce("training", args.trials)
+            prov = {"dataset": "recording", "subject": recording.subject, "source": str(out), "calibration": True}
+            t0 = time.perf_counter()
+            with threadpool_limits(1):
+                st = train_grid([recording], cfg.engine, args, prov)
+            model_id = save_model(st.result.model, target)  # a temporary file, then os.replace: atomic
+        except (SystemExit, Exception) as exc:
+            announce("failed", announce.last[1] if announce.last else 0, error=str(exc)[:1000] or type(exc).__name__)
+            raise
+        result = summary(st.result.model, target, model_id, n, time.perf_counter() - t0)
+        announce("done", args.trials, model_id=model_id, cv_accuracy=result["cv_accuracy"],
+                 settings=result["settings"], expected=result["expected"])
+    finally:
+        session.close()
     Path(str(target) + ".report.json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
     exp = result["expected"]

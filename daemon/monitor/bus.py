@@ -48,6 +48,7 @@ class MonitorBus:
         p, z, loop = self.state.prefix, self.session, self.loop
         self._subs.append(declare_loop_subscriber(z, f"{p}/*/eeg", loop, self.deliver, self.eeg_backlog))
         for key in (f"{p}/*/info", f"{p}/*/markers", f"{p}/*/decision", f"{p}/*/directive", f"{p}/*/status",
+                    f"{p}/*/calibration",
                     f"{p}/daemon/*/streams", f"{p}/robot/state", f"{p}/robot/estop"):
             self._subs.append(declare_loop_subscriber(z, key, loop, self.deliver, self.json_backlog))
         self._subs.append(declare_loop_liveliness_subscriber(z, f"{p}/daemon/*", loop, self.deliver))

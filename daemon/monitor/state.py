@@ -22,6 +22,7 @@ import numpy as np
 from daemon.config.monitor import MonitorConfig
 from daemon.monitor.quality import Quality, Thresholds, channel_quality
 from daemon.wire import (
+    Calibration,
     Decision,
     Directive,
     EStop,
@@ -46,6 +47,7 @@ class Leaf(StrEnum):
     DECISION = "decision"
     DIRECTIVE = "directive"
     STATUS = "status"
+    CALIBRATION = "calibration"
     DAEMON = "daemon"  # a liveliness token <prefix>/daemon/<id>
     DAEMON_STREAMS = "daemon_streams"
     ROBOT_STATE = "robot_state"
@@ -58,7 +60,7 @@ class Outcome(StrEnum):
     IGNORED = "ignored"  # a key the monitor does not read, or a stream over the bound
 
 
-STREAM_LEAVES = {Leaf.EEG, Leaf.INFO, Leaf.MARKERS, Leaf.DECISION, Leaf.DIRECTIVE, Leaf.STATUS}
+STREAM_LEAVES = {Leaf.EEG, Leaf.INFO, Leaf.MARKERS, Leaf.DECISION, Leaf.DIRECTIVE, Leaf.STATUS, Leaf.CALIBRATION}
 MAX_DAEMONS = 256
 MAX_EVENTS = 200  # per stream
 MAX_FETCHES = 50
@@ -92,6 +94,7 @@ class StreamView:
     decision: dict | None = None
     decision_t: float | None = None
     served_by: tuple[str, ...] = ()
+    calibration: dict | None = None  # intentd calibrate's last message
     last_seen: float = 0.0
 
 
@@ -178,6 +181,8 @@ class MonitorState:
             self._on_decision(view, self._named(decode_json(payload, Decision), name), received)
         elif leaf is Leaf.DIRECTIVE:
             self._on_directive(view, self._named(decode_json(payload, Directive), name), received)
+        elif leaf is Leaf.CALIBRATION:
+            view.calibration = json.loads(self._named(decode_json(payload, Calibration), name).model_dump_json())
         elif leaf is Leaf.STATUS:
             # Through pydantic's JSON encoder: a float field such as ``t`` may be NaN, sent as null.
             view.status = json.loads(self._named(decode_json(payload, Status), name).model_dump_json())
@@ -368,6 +373,7 @@ class MonitorState:
                 "served_by": list(v.served_by),
                 "status": v.status, "status_age_s": _age(now, v.status_t),
                 "decision": v.decision, "decision_age_s": _age(now, v.decision_t),
+                "calibration": v.calibration,
                 "reasons": dict(Counter(p[5] for p in v.trace)),
                 "trace": [list(p) for p in v.trace if p[0] > since],
                 "events": [e for e in v.events if e["i"] > since],

@@ -3,6 +3,7 @@
 from daemon.wire.eeg import ENCODING_SCHEMA, EegChunk, decode_chunk, encode_chunk
 from daemon.wire.errors import WireError
 from daemon.wire.messages import (
+    Calibration,
     Decision,
     Directive,
     EStop,
@@ -15,6 +16,7 @@ from daemon.wire.messages import (
 
 __all__ = [
     "ENCODING_SCHEMA",
+    "Calibration",
     "Decision",
     "Directive",
     "EStop",

@@ -40,6 +40,11 @@ def status_key(prefix: str, stream: str) -> str:
     return f"{prefix}/{stream}/status"
 
 
+def calibration_key(prefix: str, stream: str) -> str:
+    """``intentd calibrate``'s progress and result for the stream."""
+    return f"{prefix}/{stream}/calibration"
+
+
 def daemon_token_key(prefix: str, daemon_id: str) -> str:
     return f"{prefix}/daemon/{daemon_id}"
 

@@ -190,6 +190,25 @@ class RobotState(_Message):
     fetch: RobotFetch | None = None
 
 
+Setting = Annotated[str, Field(max_length=256)] | Finite | bool | list[Finite] | None
+
+
+class Calibration(_Message):
+    """``intentd calibrate``'s progress and result on ``<prefix>/<stream>/calibration``."""
+
+    type: Literal["calibration"] = "calibration"
+    stream: str = Field(min_length=1, max_length=128)
+    state: Literal["recording", "training", "done", "failed"]
+    trials_done: int = Field(ge=0)
+    trials: int = Field(ge=1)
+    model_id: str = Field("", max_length=128)
+    cv_accuracy: Prob | None = None
+    settings: dict[Annotated[str, Field(max_length=64)], Setting] = Field(default_factory=dict, max_length=32)
+    expected: dict[Annotated[str, Field(max_length=64)], Finite | None] = Field(default_factory=dict, max_length=32)
+    error: str | None = Field(None, max_length=1024)
+    t: Finite
+
+
 class EStop(_Message):
     type: Literal["estop"] = "estop"
     engage: bool

@@ -65,6 +65,7 @@
       " | dropped " + dropped + " | late " + (status.directives_late || 0) + " | gaps " + (status.gaps || 0) +
       " (monitor: " + st.eeg.gaps + ") | latency p50 " + fmt(lat.p50, 1) + " ms, p99 " + fmt(lat.p99, 1) + " ms" +
       (status.last_rejection ? " | " + status.last_rejection : ""));
+    drawCalibration($(".calibration", el), st.calibration);
     drawGrid(s, st);
     const d = st.decision;
     const dec = $(".decision", el);
@@ -74,6 +75,22 @@
       Object.entries(st.reasons).map(([k, v]) => k + " " + v).join(", "));
     drawTrace(s);
     drawEvents(s);
+  }
+
+  function drawCalibration(el, c) {
+    if (!c) { text(el, ""); return; }
+    let line = "calibration: " + c.state + " " + c.trials_done + "/" + c.trials + " trials";
+    if (c.state === "done") {
+      const e = c.expected, st = c.settings;
+      line += " | CV accuracy " + fmt(c.cv_accuracy, 2) + " | expected cued " + fmt(e.cued_directive_accuracy, 2) +
+        ", self-paced " + fmt(e.self_paced_directive_accuracy, 2) + " at " +
+        fmt(e.self_paced_false_directives_per_min, 2) + " false/min | " + st.channels + ", " + st.window +
+        " samples, " + (st.band || []).join("-") + " Hz | model " + c.model_id.slice(0, 19);
+    } else if (c.state === "failed") {
+      line += " | " + (c.error || "");
+    }
+    text(el, line);
+    cls(el, "calibration " + (c.state === "failed" ? "bad" : c.state === "done" ? "good" : "warn"));
   }
 
   function drawGrid(s, st) {
