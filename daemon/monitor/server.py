@@ -19,7 +19,7 @@ import hmac
 import json
 import logging
 import time
-from importlib import resources
+from pathlib import Path
 from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
@@ -35,8 +35,11 @@ STATIC = {"/": ("index.html", "text/html"), "/monitor.js": ("monitor.js", "text/
           "/monitor.css": ("monitor.css", "text/css")}
 
 
+STATIC_DIR = Path(__file__).resolve().parent / "static"  # installed with the package (package-data)
+
+
 def _static(name: str) -> bytes:
-    return resources.files("daemon.monitor").joinpath("static", name).read_bytes()
+    return (STATIC_DIR / name).read_bytes()
 
 
 class MonitorServer:
