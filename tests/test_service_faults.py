@@ -260,3 +260,34 @@ def test_struct_layout_is_the_documented_one():
     b = encode_chunk(np.arange(6, dtype=np.float32).reshape(2, 3), 5, 1.5, 9)
     assert struct.unpack_from("<4sBBHIIQd", b) == (b"IEEG", 1, 1, 3, 2, 9, 5, 1.5)
     assert len(b) == 32 + 2 * 3 * 4
+
+
+def test_a_stream_behind_is_not_closed_as_silent(tmp_path):
+    """A daemon far behind (its last decided chunk older than service.close_after_s, chunks
+    still queued) keeps the stream: closing it dropped the queue and the next decision went to
+    an undeclared publisher (seen in a loaded soak: 'publish failed: Undeclared publisher')."""
+    save_model(tiny_model(), tmp_path / "behind.npz")
+
+    async def main():
+        async with running_system(tmp_path, close_after_s=2.0) as (svc, client, _):
+            decisions = Collector(client, "intentd/behind/decision", asyncio.get_running_loop())
+            put_info(client, "behind")
+            await asyncio.sleep(0.2)
+            for i in range(0, 64, 32):
+                client.put("intentd/behind/eeg", encode_chunk(DATA[i : i + 32], i, i / 160.0, 7))
+            sess = await settle(svc, "behind")
+            slot = svc.streams["behind"]
+            n = len(decisions.items)
+            # The loop is busy elsewhere: a chunk waits in the queue while the last decided one ages.
+            from daemon.wire import decode_chunk
+
+            slot.pending.append((decode_chunk(encode_chunk(DATA[64:96], 64, 0.4, 7)), time.time()))
+            sess.last_chunk_time = time.time() - 10.0
+            svc.publish_status()
+            assert svc.streams.get("behind") is slot and sess.stale
+            svc._wake.set()
+            await asyncio.sleep(0.3)
+            assert len(decisions.items) == n + 1 and svc.publish_errors == 0
+            decisions.close()
+
+    asyncio.run(main())

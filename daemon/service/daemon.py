@@ -347,6 +347,8 @@ class IntentService:
             while busy:
                 busy = False
                 for name, slot in list(self.streams.items()):
+                    if self.streams.get(name) is not slot:
+                        continue  # closed while we yielded: its publishers are gone
                     if not slot.pending or self._awaiting_description(slot):
                         continue
                     busy = True
@@ -437,7 +439,9 @@ class IntentService:
                 if not sess.stale:
                     log.info("stream %s is stale (no chunk for %.1f s)", name, now - last)
                 sess.stale = True
-                if now - last > svc.close_after_s:
+                # A stream with queued chunks is not silent, only behind (a daemon working off
+                # a backlog): closing it would throw them away with its publishers.
+                if now - last > svc.close_after_s and not slot.pending:
                     self._put(slot.status_pub, sess.status(now).encode())
                     self._close_stream(name)
                     continue
