@@ -196,6 +196,22 @@ def test_a_stream_that_disappears_goes_stale_then_is_forgotten():
     assert list(state.snapshot(400.0)["streams"]) == ["s1"]
 
 
+def test_a_stream_handed_over_to_the_survivor():
+    state = fed_state()  # d1 serves s1
+    state.ingest("intentd/daemon/d2", b"", received=9.0)
+    state.ingest("intentd/daemon/d2/streams", streams_msg("d2", []), received=9.5)
+    state.tick(11.0)
+    state.ingest("intentd/daemon/d1", b"", kind="delete", received=12.0)  # d1 SIGKILLed
+    state.tick(12.0)
+    assert state.snapshot(12.0)["streams"]["s1"]["served_by"] == []
+    state.ingest("intentd/daemon/d2/streams", streams_msg("d2", ["s1"]), received=12.5)
+    state.tick(12.6)
+    view = state.snapshot(12.6)
+    assert view["streams"]["s1"]["served_by"] == ["d2"]
+    assert [e["daemons"] for e in view["streams"]["s1"]["events"] if e["kind"] == "service"] == [["d1"], [], ["d2"]]
+    assert not view["daemons"]["d1"]["alive"] and view["daemons"]["d2"]["streams"] == ["s1"]
+
+
 def test_streams_are_bounded():
     state = MonitorState(MonitorConfig(max_streams=3))
     for k in range(10):
