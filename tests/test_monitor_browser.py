@@ -44,8 +44,8 @@ def synthetic_model():
     return fit_model([labelled_from_cues(rec, -1.0, 1.0)], engine, {"dataset": "synthetic"}).model
 
 
-def start(args: list[str], log: Path) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+def start(args: list[str], log: Path, **extra_env: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa"), **extra_env}
     with open(log, "ab") as out:
         return subprocess.Popen([sys.executable, "-m", "daemon", *args], stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=env, cwd=ROOT)
@@ -92,7 +92,7 @@ def system(tmp_path, endpoint):
     }
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    logs = {name: tmp_path / f"{name}.log" for name in ("daemon", "robot", "monitor", "source")}
+    logs = {name: tmp_path / f"{name}.log" for name in ("daemon", "robot", "monitor", "source", "daemon2")}
     procs = {
         "monitor": start(["monitor", "--config", str(path)], logs["monitor"]),
         "daemon": start(["run", "--config", str(path)], logs["daemon"]),
@@ -170,5 +170,21 @@ def test_the_page_shows_stream_decoder_directives_robot_and_quality(system, tmp_
         wait_for("the page live again with the stream",
                  lambda: (p := browser.execute_script(PAGE)) and p["conn"] == "live" and p["points"] > 0
                  and p["served"] == "served by d1", 30, logs=every_log)
+        # A second daemon joins; the one serving the stream is SIGKILLed: the survivor takes it.
+        procs["daemon2"] = start(["run", "--config", str(path)], logs["daemon2"], INTENTD__SERVICE__DAEMON_ID="d2")
+        sees = "return [...document.querySelectorAll('#daemons li')].map(e => e.textContent)"
+        wait_for("both daemons seeing each other",
+                 lambda: sum("(sees 2)" in d for d in browser.execute_script(sees)) == 2, 30, logs=every_log)
+        time.sleep(1.5)  # a hand-over the join caused has settled
+        owner = browser.execute_script(PAGE)["served"].removeprefix("served by ")
+        assert owner in ("d1", "d2"), owner
+        survivor = "d2" if owner == "d1" else "d1"
+        procs["daemon" if owner == "d1" else "daemon2"].send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        wait_for(f"{owner} no longer shown serving", lambda: browser.execute_script(PAGE)["served"] != f"served by {owner}",
+                 2.0, every=0.05, logs=every_log)
+        wait_for(f"served by the survivor {survivor}",
+                 lambda: browser.execute_script(PAGE)["served"] == f"served by {survivor}", 10, logs=every_log)
+        print(f"hand-over to the survivor shown {time.monotonic() - t_kill:.2f} s after the SIGKILL")
     for name in ("monitor", "robot", "source"):
         assert procs[name].poll() is None, f"{name} exited: {logs[name].read_text()[-2000:]}"
