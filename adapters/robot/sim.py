@@ -266,8 +266,7 @@ class RobotSim:
             self._acc[i.dof] = self.traj.qdd
             mujoco.mj_mulM(self.model, d, self._tau, self._acc)
             d.ctrl[i.torque_ff] = self._tau[i.dof]
-        for _ in range(self.substeps):
-            mujoco.mj_step(self.model, d)
+        mujoco.mj_step(self.model, d, self.substeps)
         tcp = d.site_xpos[i.tcp]
         self.tcp_speed = norm(tcp - self._tcp_prev) / self.dt
         self._tcp_prev = tcp.copy()
