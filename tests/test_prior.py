@@ -216,3 +216,19 @@ def _tiny_space():
 
     return SearchSpace(channel_sets=("all",), windows=(320,), bands=((8.0, 30.0),), shifts=(0.0,), Cs=(1.0,),
                        gammas=(0.3,), study_point=False)
+
+
+def test_the_prior_keeps_its_size_whatever_the_number_of_subjects():
+    """The prior's budget of windows is shared evenly by its subjects, so pooling every subject of
+    a large data folder does not grow the pooled fit."""
+    eng = engine()
+    sizes = {}
+    for n in (2, 5):
+        pv = prior_vectors([[run(10 + s, 15.0, subject=f"S{s}")] for s in range(n)], [f"S{s}" for s in range(n)],
+                           eng, CHANNELS, budget=200)
+        counts = np.bincount(pv.source, minlength=n)
+        assert counts.tolist() == [200 // n] * n and set(pv.y.tolist()) == {0, 1}
+        for k in range(n):  # still each at its own mean
+            assert np.abs(pv.x[pv.source == k].mean(0)).max() < 0.25 * pv.x[pv.source == k].std(0).max()
+        sizes[n] = len(pv.y)
+    assert sizes == {2: 200, 5: 200}

@@ -33,8 +33,11 @@ from daemon.offline.training import training_reference
 #: Relative masses of the new subject's windows against the prior's (1) that :func:`choose_prior` tries.
 PRIOR_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
 PRIOR_CS: tuple[float, ...] = (0.1, 1.0, 10.0)
-PRIOR_STRIDE = 64  # every 64th window of a source run: ~300 left/right windows per subject
-MAX_PRIOR_SUBJECTS = 8  # bounds the training time a large data folder can cost
+PRIOR_STRIDE = 16  # windows of a source run are read every 16 samples, then thinned to the budget
+#: Left/right windows of the whole prior, shared evenly by its subjects: the pooled SVM's size (and
+#: so the prior's share of the training time) stays the same however many subjects there are.
+PRIOR_WINDOWS = 3000
+MAX_PRIOR_SUBJECTS = 32  # bounds the time that reading a large data folder costs (~1 s a subject)
 
 
 class PriorError(ValueError):
@@ -94,11 +97,14 @@ class Prior:
 
 
 def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: EngineConfig,
-                  channels: Sequence[str], shift: float = 0.0, stride: int = PRIOR_STRIDE) -> Prior:
+                  channels: Sequence[str], shift: float = 0.0, stride: int = PRIOR_STRIDE,
+                  budget: int = PRIOR_WINDOWS) -> Prior:
     """The prior of ``sources`` (one sequence of recordings per subject) for one feature setting.
 
     ``channels`` are the new subject's channels in the model's order (each source must have them);
     ``engine`` gives band, window and derivative; ``shift`` the label span (as the model's).
+    Each subject gives ``budget // len(sources)`` of its left/right windows (read every
+    ``stride``-th sample), evenly spaced in time, re-centred at their Riemannian mean.
     Only single-branch tangent features are supported.
     """
     if len(engine.branches) > 1:
@@ -114,9 +120,12 @@ def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: Eng
         m = y >= 0
         if not {0, 1} <= set(np.unique(y[m]).tolist()):
             raise PriorError(f"prior subject {names[k]} has no left and right windows")
-        x, valid = features(w.covs[m], "tangent", TangentSpace(training_reference(w.covs[m])))
+        keep = np.flatnonzero(m)
+        keep = keep[np.unique(np.linspace(0, len(keep) - 1, min(len(keep), max(1, budget // len(sources))))
+                              .round().astype(np.int64))]
+        x, valid = features(w.covs[keep], "tangent", TangentSpace(training_reference(w.covs[keep])))
         xs.append(x[valid])
-        ys.append(y[m][valid])
+        ys.append(y[keep][valid])
         src.append(np.full(int(valid.sum()), k))
     return Prior(np.concatenate(xs), np.concatenate(ys), np.concatenate(src), tuple(names))
 
