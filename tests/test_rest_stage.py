@@ -479,3 +479,30 @@ def test_every_choice_of_the_default_training_reads_only_its_training_runs(monke
                           prior_sources={"S900": other}).result.model
     assert seen == {"synthetic:1", "synthetic:2", "synthetic:7", "synthetic:8"}
     assert "prior_cv" in model.provenance and "threshold" in model.provenance["decision_search"]
+
+
+def test_the_cued_span_is_chosen_within_the_latency_budget():
+    """Out-of-fold probabilities that name each trial's side only 3.5-5 s after its cue: without
+    a budget the latest spans win; under the default 3 s budget no span may end later than 3 s,
+    and a budget no span fits is refused."""
+    from daemon.datasets import Recording
+    from daemon.offline.search import OutOfFold, PolicyGrid, search_decision
+
+    x, events = rest_events(n_trials=8, seed=3)
+    rec = Recording(x, FS, list(CHANNELS), events, "S000", "synthetic:3")
+    samples = np.arange(0, len(x), 4)
+    p = np.full((len(samples), 3), [0.5, 0.5, 0.0])
+    for e in events:
+        if e.label in ("left", "right"):
+            late = (samples >= e.onset + 3.5 * FS) & (samples < e.onset + 5.0 * FS)
+            p[late, :2] = [0.1, 0.9] if e.label == "right" else [0.9, 0.1]
+    oof = OutOfFold([(0, samples, p)], FS / 4)
+    engine = parse_config({}, {}).engine
+    grid = PolicyGrid(commits=(1.0,), rest_gates=(10.0,), taus=(0.5,), dwells=(0.0,))
+    late = search_decision([rec], engine, 0.0, grid.__class__(**{**grid.__dict__, "cue_latency_s": 5.0}), oof)
+    assert late.cue_span[1] >= 4.0 and late.cue_spans[late.cue_span] == 1.0
+    budget = search_decision([rec], engine, 0.0, grid, oof)
+    assert grid.cue_latency_s == 3.0 and budget.cue_span[1] <= 3.0
+    assert max(b for _, b in budget.cue_spans) <= 3.0
+    with pytest.raises(ValueError, match="latency budget"):
+        search_decision([rec], engine, 0.0, grid.__class__(**{**grid.__dict__, "cue_latency_s": 1.0}), oof)

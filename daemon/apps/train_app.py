@@ -28,12 +28,19 @@ from daemon.offline.inputs import (
     progress_bar,
 )
 from daemon.offline.prior import MAX_PRIOR_SUBJECTS, PriorError, eegmmidb_sources
-from daemon.offline.search import SearchSpace
+from daemon.offline.search import PolicyGrid, SearchSpace
 from daemon.offline.training import train_selected, train_subject
 
 
 def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(v) for v in text.split(","))
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
 
 
 def _bands(text: str) -> tuple[tuple[float, float], ...]:
@@ -87,6 +94,9 @@ def add_search_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate bands of the rest stage's own branch, chosen by grouped CV against the "
                              "left/right features (e.g. 8-30,4-40; default: none, the rest stage reads the "
                              "left/right features)")
+    parser.add_argument("--cue-latency", type=_positive, default=PolicyGrid().cue_latency_s, metavar="S",
+                        help="cued mode: the answer's span ends at most this long after the cue (s; the "
+                             "latency budget the span is chosen under, default %(default)s)")
     parser.add_argument("--cue-offset", type=float, default=0.0, metavar="S",
                         help="cued mode's live cue relative to each left/right event, in s: 0 when those markers "
                              "are the cues, the go delay when go markers are (intentd protocol --go-after)")
@@ -133,7 +143,8 @@ def space_of(args: argparse.Namespace) -> SearchSpace:
 def train_grid(recordings, engine, args: argparse.Namespace, provenance: dict, sources=None):
     """``train_subject`` with the options of :func:`add_search_arguments` and a progress bar."""
     return train_subject(recordings, engine, space_of(args), provenance, progress_bar("search"),
-                         rest=not args.no_rest, cue_offset_s=args.cue_offset,
+                         rest=not args.no_rest, policy_grid=PolicyGrid(cue_latency_s=args.cue_latency),
+                         cue_offset_s=args.cue_offset,
                          rest_bands=_bands(args.rest_bands) if args.rest_bands else (), prior_sources=sources)
 
 

@@ -294,6 +294,9 @@ class PolicyGrid:
     # and the 1 s after it that still labels windows (their 2-3 s hold the whole movement).
     cue_starts: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
     cue_ends: tuple[float, ...] = (2.0, 2.5, 3.0, 4.0, 5.0)
+    # Only spans that end at most this long after the cue are candidates: the answer goes out with
+    # the chunk holding the first sample after the span, so a person never waits much longer.
+    cue_latency_s: float = 3.0
     cue_rules: tuple[str, ...] = ("mean_log_odds", "vote")  # daemon.core.decision.CueRule, simplest first
     # The study stage's score threshold (delta), scored by its per-trial majority; the queue stays.
     thresholds: tuple[float, ...] = (0.5, 0.55, 0.6, 0.65, 0.7, 0.8)
@@ -498,7 +501,9 @@ def search_decision(recordings: Sequence, engine: EngineConfig, shift: float, gr
            for tau, dwell, refr, gate, commit in points]
     rules = [CueRule(r) for r in grid.cue_rules]
     cued = {(r, (a, b)): _score_cued(segs, (cue_offset_s + a, cue_offset_s + b), r) for r in rules
-            for a in grid.cue_starts for b in grid.cue_ends if b > a}
+            for a in grid.cue_starts for b in grid.cue_ends if a < b <= grid.cue_latency_s}
+    if not cued:
+        raise ValueError(f"no cued span of the grid ends within the latency budget of {grid.cue_latency_s:g} s")
     # ties: the earlier answer, then the rule listed first
     cue_rule, cue_span = max(cued, key=lambda k: (cued[k], -k[1][1], -k[1][0], -rules.index(k[0])))
     spans = {span: v for (r, span), v in cued.items() if r is cue_rule}
