@@ -9,7 +9,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -19,21 +19,46 @@ from daemon.config import BusConfig
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 ROOT = Path(__file__).resolve().parents[1]
+# The subjects and runs of ../shared/data (its README) that the real-data tests read.
+EEGMMIDB_SUBJECTS = (1, 2, 3, 4, 7, 8, 11, 12, 16, 17, 20, 22)
+EEGMMIDB_RUNS = (3, 4, 7, 8, 11, 12)
+XDF_EXAMPLES = ("minimal.xdf", "clock_resets.xdf", "empty_streams.xdf")
+
+
+def ci_data_missing(environ: Mapping[str, str], data: Path = SHARED_DATA) -> str | None:
+    """Why a CI run cannot go ahead, or None. Without the real EEG about fifty tests skip,
+    the real-data acceptance among them; on a developer's machine that is allowed (the skips
+    name the folder), but a CI run (``CI=true``) that skipped them would pass without checking
+    what it claims to, so there it is an error."""
+    if environ.get("CI", "").lower() != "true":
+        return None
+    missing = [f"S{s:03d}" for s in EEGMMIDB_SUBJECTS if not eegmmidb_available(s, EEGMMIDB_RUNS, data)]
+    missing += [f"xdf/{name}" for name in XDF_EXAMPLES if not (data / "xdf" / name).is_file()]
+    if missing:
+        return (f"CI=true but the real EEG is missing under {data} ({', '.join(missing)}): "
+                "the real-data tests would skip. Put EEGMMIDB in ../shared/data or unset CI.")
+    return None
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Byte-compile the project once per session. The suite starts about a hundred intentd
-    processes; where PYTHONDONTWRITEBYTECODE is set (as on the CI machine) each of them would
-    compile it from source again (0.3 s each). Up-to-date files are skipped."""
-    if sys.dont_write_bytecode and not os.environ.get("PYTEST_XDIST_WORKER"):
+    """Refuse a CI run without the real EEG (:func:`ci_data_missing`). Byte-compile the
+    project once per session: the suite starts about a hundred intentd processes; where
+    PYTHONDONTWRITEBYTECODE is set (as on the CI machine) each of them would compile it from
+    source again (0.3 s each). Up-to-date files are skipped."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    why = ci_data_missing(os.environ)
+    if why is not None:
+        raise pytest.UsageError(why)
+    if sys.dont_write_bytecode:
         import compileall
 
         for package in ("daemon", "adapters"):
             compileall.compile_dir(ROOT / package, quiet=1)
 
 
-def eegmmidb_available(subject: int = 1, runs: tuple[int, ...] = (3,)) -> bool:
-    base = SHARED_DATA / "MNE-eegbci-data" / "files" / "eegmmidb" / "1.0.0"
+def eegmmidb_available(subject: int = 1, runs: tuple[int, ...] = (3,), data: Path = SHARED_DATA) -> bool:
+    base = data / "MNE-eegbci-data" / "files" / "eegmmidb" / "1.0.0"
     return all((base / f"S{subject:03d}" / f"S{subject:03d}R{r:02d}.edf").is_file() for r in runs)
 
 

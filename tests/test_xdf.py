@@ -27,7 +27,9 @@ from tests.test_sources_replay import Collector, client, wait_matching
 from tests.tiny_model import CHANNELS, tiny_model
 
 XDF = SHARED_DATA / "xdf"
-pytestmark = pytest.mark.skipif(not (XDF / "minimal.xdf").is_file(), reason=f"XDF examples not found under {XDF}")
+# The tests reading the XDF project's example files skip without them; the irregular-stream test
+# writes its own file and always runs.
+examples = pytest.mark.skipif(not (XDF / "minimal.xdf").is_file(), reason=f"XDF examples not found under {XDF}")
 EMPTY = ("Empty data stream: test stream 0 counter", "Empty marker stream: test stream 0 counter")
 
 
@@ -38,6 +40,7 @@ def pyxdf_streams(name: str) -> dict[str, dict]:
     return {s["info"]["name"][0]: s for s in streams}
 
 
+@examples
 def test_minimal_has_pyxdf_values_and_its_markers_as_events() -> None:
     mapping = {"Hello": "left", "World": "right"}
     rec = load_file(XDF / "minimal.xdf", mapping)
@@ -55,6 +58,7 @@ def test_minimal_has_pyxdf_values_and_its_markers_as_events() -> None:
     assert [e.duration for e in rec.events] == [1, 3, 1, 2]
 
 
+@examples
 def test_stream_choice_errors_list_the_streams() -> None:
     names = [s.name for s in list_streams(XDF / "empty_streams.xdf")]
     with pytest.raises(InvalidRequestError, match="no numeric stream of type EEG") as exc:
@@ -71,6 +75,7 @@ def test_stream_choice_errors_list_the_streams() -> None:
     assert any(EMPTY[0] in n and "skipped" in n for n in got.notes)
 
 
+@examples
 def test_empty_streams_file_is_a_one_line_error_naming_them() -> None:
     proc = subprocess.run([sys.executable, "-m", "daemon.apps.cli", "replay", str(XDF / "empty_streams.xdf")],
                           capture_output=True, text=True, timeout=60)
@@ -84,6 +89,7 @@ def replay_args(*extra: str):
     return build_parser("replay").parse_args(["replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG", *extra])
 
 
+@examples
 def test_clock_resets_replays_every_sample_once_with_monotonic_t0(endpoint: str) -> None:
     rec = load_recording(replay_args())
     ref = pyxdf_streams("clock_resets.xdf")["BioSemi"]
@@ -115,6 +121,7 @@ def test_clock_resets_replays_every_sample_once_with_monotonic_t0(endpoint: str)
                                   np.asarray(ref["time_series"], dtype=np.float32))
 
 
+@examples
 def test_cli_replays_clock_resets_in_full(endpoint: str) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "daemon.apps.cli", "replay", str(XDF / "clock_resets.xdf"), "--xdf-stream", "EEG",
@@ -126,6 +133,7 @@ def test_cli_replays_clock_resets_in_full(endpoint: str) -> None:
     assert "segments joined at sample 12876" in proc.stderr  # the clock reset is reported
 
 
+@examples
 def test_daemon_takes_the_xdf_stream_with_the_models_channels_and_refuses_it_without(tmp_path: Path) -> None:
     rec = load_recording(replay_args()).crop(0, 600)  # 6 s at 100 Hz
     save_model(tiny_model("svm", tuple(rec.channels)), tmp_path / "xdfok.npz")
@@ -160,6 +168,7 @@ def test_daemon_takes_the_xdf_stream_with_the_models_channels_and_refuses_it_wit
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate"])
+@examples
 def test_train_and_evaluate_read_xdf_with_their_mapping(command: str, capsys) -> None:
     from daemon.offline.inputs import load_inputs
 
@@ -174,6 +183,7 @@ def test_train_and_evaluate_read_xdf_with_their_mapping(command: str, capsys) ->
 
 
 @pytest.mark.slow
+@examples
 def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path, capsys) -> None:
     from daemon.apps.cli import main
 
@@ -189,6 +199,7 @@ def test_train_then_evaluate_an_xdf_file_from_the_command_line(tmp_path: Path, c
 
 
 @pytest.mark.parametrize("resample", [False, True])
+@examples
 def test_clock_resets_markers_land_on_the_nearest_sample_across_the_reset(resample: bool) -> None:
     mapping = {"Test": "left", "Blah": "right"}
     got = read_xdf(XDF / "clock_resets.xdf", mapping, stream="EEG", resample=resample)
@@ -214,6 +225,7 @@ def test_clock_resets_markers_land_on_the_nearest_sample_across_the_reset(resamp
     assert any(ev.onset >= (sizes[0] if resample else a1) for ev in rec.events)  # some after the reset
 
 
+@examples
 def test_train_refuses_a_bad_xdf_file_in_one_line() -> None:
     from daemon.offline.inputs import load_inputs
 
