@@ -332,8 +332,8 @@ class Bench:
                 decided = {(d[1], d[3]) for d in self.decisions}
                 lost = [(round(t - t_tok, 3), st, q) for t, st, q in self.published
                         if t_tok - 1.0 <= t < t3 - 2.0 and (st, q) not in decided]
-                firsts = {st: round(min(d[0] for d in self.decisions if d[1] == st and d[2] == victim
-                                        and d[0] > t_join) - t_tok, 3) for st in moved_set}
+                firsts = {st: min((round(d[0] - t_tok, 3) for d in self.decisions if d[1] == st and d[2] == victim
+                                   and d[0] > t_join), default=None) for st in moved_set}
                 log(f"undecided on join (s after the token, stream, seq): {lost}; joiner's first: {firsts}")
             out["handover_duplicates_on_join"] = self.duplicates(t_tok - 1.0, t3 - 2.0)
             out["duplicate_decisions"] += self.duplicates(t3 - 2.0, t3)
