@@ -13,6 +13,7 @@ from daemon.service.assignment import (
     capacity,
     moved,
     owner,
+    placement_order,
     rendezvous,
     shares,
     weight,
@@ -31,6 +32,13 @@ def test_weight_is_pinned():
     """Every daemon of a deployment must compute the same weights (in every process, on every
     machine: ``hash()`` would not): changing the hash is a wire-level change."""
     assert weight("s1", "d0") == 0x539CC0B685988024
+
+
+def test_placement_is_pinned():
+    """The placement order and the bounded assignment are part of what every daemon must agree
+    on, like the weights: a change is a wire-level change."""
+    assert placement_order("s1").hex() == "8822d6d64477fee2"
+    assert assign(["a", "b", "c", "d", "e"], ["x", "y"]) == {"a": "x", "b": "x", "c": "y", "d": "x", "e": "y"}
 
 
 def test_owner_does_not_depend_on_member_order():
