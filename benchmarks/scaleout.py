@@ -59,6 +59,16 @@ def log(msg: str) -> None:
     print(f"[scaleout {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
+def streams_of(assignment: dict[str, str], members: list[str]) -> dict[str, list[str]]:
+    """``{member: its streams, sorted}`` of a ``{stream: owner}`` assignment."""
+    return {m: sorted(s for s, o in assignment.items() if o == m) for m in members}
+
+
+def held(owners: dict[str, set[str]], members: list[str]) -> dict[str, list[str]]:
+    """``{member: the streams only it decided, sorted}`` from the daemons seen deciding each stream."""
+    return {m: sorted(s for s, o in owners.items() if o == {m}) for m in members}
+
+
 def balance_monte_carlo(n_streams: int, n_daemons: int, trials: int = 500) -> dict:
     """Over random daemon-id sets, bounded loads (the service's assignment) against plain
     rendezvous hashing: the largest share over the mean, how often it exceeds 1.25x and 1.5x,
@@ -217,6 +227,9 @@ class Bench:
             per = {d: sorted(s for s, o in owners.items() if o == {d}) for d in self.ids}
             out["streams_per_daemon"] = {d: len(v) for d, v in per.items()}
             out["status_streams_per_daemon"] = {d: len(self.status[d]["streams"]) for d in self.ids}
+            # Which streams, not only how many: from the decisions, and as each daemon's status lists them.
+            out["streams_of_daemon"] = per
+            out["status_streams_of_daemon"] = {d: sorted(self.status[d]["streams"]) for d in self.ids}
             out["exclusive"] = all(len(owners[s]) == 1 for s in self.names)
             out["max_share_over_fair"] = round(max(out["streams_per_daemon"].values())
                                                / (len(self.names) / len(self.ids)), 3)
@@ -224,6 +237,7 @@ class Bench:
             expected = assign(self.names, self.ids)
             out["load_eps"] = float(LOAD_EPS)
             out["assignment_expected"] = shares(expected, self.ids)
+            out["assignment_expected_streams"] = streams_of(expected, self.ids)
             out["assignment_as_expected"] = all(owners[s] == {expected[s]} for s in self.names)
             plain = shares(rendezvous(self.names, self.ids), self.ids)
             out["plain_hrw_shares"] = plain
@@ -288,6 +302,9 @@ class Bench:
             after = self.owners(t2 - 2.0, t2)
             out["exclusive_after_failover"] = all(len(after[s]) == 1 for s in self.names)
             out["assignment_as_expected_after_failover"] = all(after[s] == {survivors_view[s]} for s in self.names)
+            alive = sorted(set(self.ids) - {victim})
+            out["streams_of_daemon_after_failover"] = held(after, alive)
+            out["assignment_expected_streams_after_failover"] = streams_of(survivors_view, alive)
             out["others_moved_on_leave"] = sum(after[s] != owners[s] for s in self.names if s not in moved_set)
             out["duplicate_decisions"] += self.duplicates(t2 - 2.0, t2)
             out["handover_duplicates"] = self.duplicates(t_kill, t2 - 2.0)
@@ -326,6 +343,7 @@ class Bench:
             out["moved_on_join_to_joiner"] = sum(now_owner[s] == victim for s in back)
             out["moved_back_are_its_old_streams"] = {s for s in back if now_owner[s] == victim} == moved_set
             out["assignment_as_expected_after_rejoin"] = all(final[s] == {expected[s]} for s in self.names)
+            out["streams_of_daemon_after_rejoin"] = held(final, self.ids)
             out["join_max_gap_s"] = round(self.max_gap(set(self.names), t_tok - 1.0, t3), 3)
             out["undecided_chunks_on_join"] = self.undecided(set(self.names), t_tok - 1.0, t3 - 2.0)
             if out["undecided_chunks_on_join"]:

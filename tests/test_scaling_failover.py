@@ -22,6 +22,8 @@ def test_three_daemons_share_streams_fail_over_and_rejoin():
     # Exclusive assignment, as bounded-load hashing predicts, seen both in decisions and in status.
     assert r["exclusive"] and r["assignment_as_expected"]
     assert r["streams_per_daemon"] == r["assignment_expected"] == r["status_streams_per_daemon"]
+    # Which streams each daemon holds: seen in its decisions, listed in its status, as predicted.
+    assert r["streams_of_daemon"] == r["assignment_expected_streams"] == r["status_streams_of_daemon"]
     assert r["duplicate_decisions"] == 0
     # Failover: each moved stream is decided again (warm-up at once, full window after 2 s of data).
     assert r["victim_streams"] >= 1
@@ -29,6 +31,8 @@ def test_three_daemons_share_streams_fail_over_and_rejoin():
     assert r["failover_s_max"] <= 3.5
     assert r["missed_other_streams"] == 0 and r["exclusive_after_failover"]
     assert r["assignment_as_expected_after_failover"]
+    assert r["streams_of_daemon_after_failover"] == r["assignment_expected_streams_after_failover"]
+    assert r["handover_duplicates"] == 0  # no chunk decided by the dead daemon and a survivor
     assert r["others_moved_on_leave"] == r["others_moved_on_leave_expected"]
     assert r["missed_others_moved_on_leave"] == 0
     robot = r["robot"]
@@ -45,4 +49,9 @@ def test_three_daemons_share_streams_fail_over_and_rejoin():
     assert r["moved_back_are_its_old_streams"] and r["exclusive_after_rejoin"]
     assert r["assignment_as_expected_after_rejoin"]
     assert r["undecided_chunks_on_join"] == 0
+    # Make before break: the joiner decides a stream before its old owner lets it go, so no
+    # stream's decisions pause across the hand-over (0.15-0.38 s between two, at load 14: the
+    # chunk period is 0.1 s); a pause of a second is a hand-over that waited.
+    assert r["join_max_gap_s"] < 1.0
+    assert r["streams_of_daemon_after_rejoin"] == r["assignment_expected_streams"]
     assert r["daemons_alive_at_end"] == 3
