@@ -15,13 +15,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def start_router(port: int, config: Path | None = None, listen: str | None = None) -> subprocess.Popen:
-    """``intentd router`` as a child process; returns once it listens."""
+def start_router(port: int, config: Path | None = None, listen: str | None = None,
+                 stdout: int | None = None) -> subprocess.Popen:
+    """``intentd router`` as a child process; returns once it listens. Zenoh's log goes to its
+    ``stdout`` (``subprocess.PIPE`` to read it; inherited by default)."""
     cmd = [sys.executable, "-m", "daemon", "router", "--no-multicast",
            "--listen", listen or f"tcp/127.0.0.1:{port}"]
     if config is not None:
         cmd += ["--config", str(config)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=stdout, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None
     line = proc.stderr.readline()
     if "listening" not in line:

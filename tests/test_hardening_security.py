@@ -8,12 +8,14 @@ import ast
 import asyncio
 import io
 import json
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+import zenoh
 
 from adapters.robot.adapter import RobotAdapter
 from adapters.sources.publisher import StreamPublisher, make_stream_info
@@ -29,7 +31,7 @@ from daemon.config import (
 from daemon.core.model import ArtifactError, load_model, save_model
 from daemon.service.daemon import IntentService
 from tests.conftest import free_port
-from tests.hardening_fixtures import ROOT, router_process
+from tests.hardening_fixtures import ROOT, router_process, start_router, stop_router
 from tests.robot_fixtures import decision_json, directive_json
 from tests.tiny_model import CHANNELS, synthetic, tiny_model
 from tests.tls_certs import have_openssl, make_certs
@@ -257,10 +259,15 @@ def test_without_the_acl_the_same_attack_gets_through(certs, tmp_path):
     assert off["attack_fetches"] >= 1  # ... moved the arm
 
 
-def test_tls_refuses_foreign_certificates_and_plain_tcp(certs, tmp_path):
+def test_tls_refuses_foreign_certificates_and_plain_tcp(certs, tmp_path, monkeypatch):
+    """Each refusal is the router's TLS refusing that link, not any failure to open a session:
+    the client fails to connect (not to parse its config), and the router's TLS layer logs why
+    (an unknown issuer; a plain-TCP hello that is no TLS record)."""
     sb = SecureBus(certs, tmp_path)
+    monkeypatch.setenv("RUST_LOG", "zenoh_link_tls=warn")  # the router process logs its TLS refusals
     results = {}
-    with sb.router():
+    router = start_router(sb.port, sb.d / "router.yaml", listen=sb.endpoint, stdout=subprocess.PIPE)
+    try:
         ok = open_session(sb.bus("operator"))
         results["valid_certificate"] = "connected"
         ok.close()
@@ -270,11 +277,17 @@ def test_tls_refuses_foreign_certificates_and_plain_tcp(certs, tmp_path):
         ):
             try:
                 s = open_session(bus)
-            except Exception as exc:  # noqa: BLE001 - zenoh raises a plain ZError
+            except zenoh.ZError as exc:
                 results[name] = f"refused: {str(exc).split(' at ')[0]}"
             else:
                 s.close()
                 results[name] = "connected"
+    finally:
+        router.terminate()
+        log = router.communicate(timeout=10)[0]
+        stop_router(router)
     print("TLS", json.dumps(results))
-    assert results["certificate_from_another_ca"].startswith("refused")
-    assert results["no_tls"].startswith("refused")
+    assert results["certificate_from_another_ca"].startswith("refused: Unable to connect to any of")
+    assert results["no_tls"].startswith("refused: Unable to connect to any of")
+    assert log.count("invalid peer certificate: UnknownIssuer") == 1, log  # the rogue CA's certificate
+    assert log.count("received corrupt message of type InvalidContentType") == 1, log  # plain TCP
