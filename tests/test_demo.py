@@ -62,4 +62,6 @@ def test_demo_acts_on_the_trials_and_never_during_rest(demo_run):
 @pytest.mark.slow
 def test_demo_fetches_bring_the_cued_object_80_percent(demo_run):
     _, _, summary = demo_run
+    # Some fetches first: with none, any share of them is "correct".
+    assert summary["trials"] >= 5 and summary["fetches"] >= 0.5 * summary["trials"], summary["fetch_detail"]
     assert summary["fetched_correctly"] >= 0.8 * summary["fetches"], summary["fetch_detail"]
