@@ -196,17 +196,14 @@ def chunk_target(data: bytes) -> str:
     return "ok"
 
 
-_SAFETY = None
-
-
 def robot_commands_target(data: bytes) -> str:
-    """Decisions, directives and e-stops through the robot adapter's safety gate (never raises)."""
-    global _SAFETY
+    """Decisions, directives and e-stops through the robot adapter's safety gate (never raises).
+
+    A new gate for each input, so its outcome depends on that input alone (a finding replays
+    from its bytes, and one input's accepted sequence number cannot refuse the next)."""
     from adapters.robot.safety import SafetyMonitor
 
-    if _SAFETY is None:
-        _SAFETY = SafetyMonitor(RobotConfig())
-    mon = _SAFETY
+    mon = SafetyMonitor(RobotConfig())
     b = Bytes(data)
     kind = b.byte() % 3
     before = sum(mon.refused.values())

@@ -50,6 +50,22 @@ def _both_sides(name: str, c: Counter[str]) -> None:
     assert c["ok"] > 0 and rejected > 0, (name, dict(c))
 
 
+def test_the_safety_gates_outcome_depends_on_its_input_alone():
+    """The robot's safety gate is stateful (it refuses a directive id it has seen); its target
+    gives each input a new one, so an input has the same outcome however often and after
+    whatever it comes (a finding replays from its own bytes)."""
+    # A fresh, valid directive: kind 2, fields kept, ``daemon`` dropped (no liveliness token
+    # needed), published now. A gate kept across inputs refuses it the second time (repeated id).
+    directive = bytes([2, 1, *[0] * 15, 1, 0, 128])
+    rng = np.random.default_rng(0)
+    inputs = [directive, directive, *(rng.bytes(int(rng.integers(0, 200))) for _ in range(300)), directive]
+    first = [TARGETS["robot_commands"](x) for x in inputs]
+    again = [TARGETS["robot_commands"](x) for x in reversed(inputs)][::-1]
+    assert first == again
+    assert first[0] == first[1] == first[-1] == "ok"
+    assert any(o.startswith("rejected:") for o in first)
+
+
 @pytest.mark.parametrize("name", FAST)
 def test_bus_decoders_never_crash(name):
     _both_sides(name, _fuzz(name, 400))
