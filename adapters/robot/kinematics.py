@@ -46,12 +46,24 @@ class Kinematics:
         return self._data.site_xpos[s].copy(), self._data.site_xmat[s].reshape(3, 3).copy(), jac
 
 
+def _angle(trace: float) -> float:
+    """Angle of a rotation matrix from its trace: acos((tr R - 1) / 2), clipped."""
+    return math.acos(min(max((trace - 1.0) / 2.0, -1.0), 1.0))
+
+
+def rotation_angle(r_target: np.ndarray, r: np.ndarray) -> float:
+    """|log(R* R^T)|: the angle of the rotation that turns ``r`` into ``r_target`` (the norm of
+    :func:`rotation_error`, without forming the vector)."""
+    (a, _, _), (_, e, _), (_, _, i) = (r_target @ r.T).tolist()
+    return _angle(a + e + i)
+
+
 def rotation_error(r_target: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Rotation vector (world frame) that turns ``r`` into ``r_target``: log(R* R^T)."""
     re = r_target @ r.T
     # Scalars in plain floats: twice per control tick, numpy's per-call cost was most of it.
     (a, b, c), (d, e, f), (g, h, i) = re.tolist()
-    angle = math.acos(min(max((a + e + i - 1.0) / 2.0, -1.0), 1.0))
+    angle = _angle(a + e + i)
     skew = np.array([h - f, c - g, d - b])
     if angle < 1e-9:
         return 0.5 * skew

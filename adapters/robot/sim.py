@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from adapters.robot.controller import Pose, TaskSpaceController, joint_limits
-from adapters.robot.kinematics import Kinematics, norm, rotation_error
+from adapters.robot.kinematics import Kinematics, norm, rotation_angle
 from adapters.robot.safety import SafetyMonitor
 from adapters.robot.scene import SIDES, load_model
 from adapters.robot.task import FetchTask, Observation
@@ -31,6 +31,15 @@ EPOCH = 1_765_000_000.0  # Unix time that sim time 0 stands for when no wall clo
 # Phases that start with the held object touching something (table, hand): jerk is planned
 # lower there, because contact friction makes the servos lag and then catch up in a burst.
 GENTLE_PHASES = ("lift", "place", "release")
+
+
+def span(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice when it is a run of consecutive addresses, else unchanged (for
+    writes: reading through a slice gives a view, not a copy)."""
+    idx = np.asarray(index)
+    if idx.ndim == 1 and len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
 
 
 @dataclass
@@ -110,6 +119,12 @@ class RobotSim:
         self._acc = np.zeros(self.model.nv)
         self._tau = np.zeros(self.model.nv)
         self._pads = {int(p) for p in self.info.pads}
+        # Actuator and dof addresses as slices where they are contiguous (the built-in scene):
+        # the per-tick writes then skip numpy's fancy indexing.
+        i = self.info
+        self._servo, self._grip, self._dof = span(i.servo), span(i.grip), span(i.dof)
+        self._ff = None if i.feedforward is None else span(i.feedforward)
+        self._tff = None if i.torque_ff is None else span(i.torque_ff)
         self._reset_world()
 
     # --- world --------------------------------------------------------------------------
@@ -211,7 +226,7 @@ class RobotSim:
         return Observation(
             t=self.task_clock,
             tcp_pos=d.site_xpos[i.tcp].copy(),
-            rot_error=norm(rotation_error(self.task_rot, rot)),
+            rot_error=rotation_angle(self.task_rot, rot),
             tcp_speed=self.tcp_speed,
             holding=self.holding(self.task.side) if self.task.side else False,
             objects={s: self.object_pos(s) for s in SIDES},
@@ -247,7 +262,7 @@ class RobotSim:
                 j = self.cfg.contact_jerk_fraction if gentle else self.cfg.planning_fraction
                 self.traj.set_limit_scale(self.cfg.planning_fraction, j)
                 self.traj.track(out.qd)
-                d.ctrl[i.grip] = 0.0 if cmd.gripper_closed else i.finger_open
+                d.ctrl[self._grip] = 0.0 if cmd.gripper_closed else i.finger_open
         except Exception as exc:  # noqa: BLE001 - any failure must stop the arm, not crash it
             log.exception("control loop fault; stopping the arm")
             self.safety.on_fault(f"{type(exc).__name__}: {exc}")
@@ -257,15 +272,15 @@ class RobotSim:
                 self.traj.brake()
             except Exception:  # noqa: BLE001 - ruckig itself failed: hold the reference
                 log.exception("braking failed; holding the last reference")
-        d.ctrl[i.servo] = self.traj.q
-        if i.feedforward is not None:
-            d.ctrl[i.feedforward] = self.traj.qd
-        if i.torque_ff is not None:
+        d.ctrl[self._servo] = self.traj.q
+        if self._ff is not None:
+            d.ctrl[self._ff] = self.traj.qd
+        if self._tff is not None:
             # M(q) qdd_ref from the mass matrix of the last step (gravity: gravcomp in the MJCF).
             self._acc[:] = 0.0
-            self._acc[i.dof] = self.traj.qdd
+            self._acc[self._dof] = self.traj.qdd
             mujoco.mj_mulM(self.model, d, self._tau, self._acc)
-            d.ctrl[i.torque_ff] = self._tau[i.dof]
+            d.ctrl[self._tff] = self._tau[self._dof]
         mujoco.mj_step(self.model, d, self.substeps)
         tcp = d.site_xpos[i.tcp]
         self.tcp_speed = norm(tcp - self._tcp_prev) / self.dt
