@@ -250,7 +250,7 @@ def training_table(model: Model, model_file: str, train, test, args, bar) -> dic
         out["thresholds"] = ds.get("thresholds", [])
     rec = concatenate(test) if len(test) > 1 else test[0]
     out["test"], streamed = shipped_outcomes(model, rec, bar)
-    if model.rest is not None:  # the operating curve (issue 12) of the same model and probabilities
+    if model.rest is not None:  # the rejection/commit operating curve of the same model and probabilities
         out["operating"] = analyses.operating_curve(model, rec, streamed=streamed)
     return out
 

@@ -177,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         "n_support_vectors": int(st.result.model.params.get("support_vectors", [[]]).shape[0])
         if "support_vectors" in st.result.model.params else None,
         ("grid" if args.select == "grid" else "candidates"): st.search.table(),
-        # issue 12: 3-class vs two stages (grouped CV) and the decision levels chosen by CV
+        # the rest structure (3-class vs two stages, grouped CV) and the decision levels chosen by CV
         **{k: st.result.model.provenance[k] for k in ("prior_cv", "rest_structure_cv", "rest_band_cv", "decision_search")
            if k in st.result.model.provenance},
     }

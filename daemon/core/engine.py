@@ -72,7 +72,7 @@ def make_tangent(model: Model) -> TangentSpace | TangentBank | None:
 
 
 def model_evaluator(model: Model, fast: bool = False):
-    """The model's classifier, or its two stages (issue 12), each on its own branches' columns."""
+    """The model's classifier, or its two stages (rest, then left/right), each on its own branches' columns."""
     intent = make_evaluator(model.classifier, model.params, fast=fast)
     if model.rest is None:
         return intent

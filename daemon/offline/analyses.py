@@ -174,7 +174,7 @@ def _nanmean(a: np.ndarray) -> np.ndarray:
     return np.where(n > 0, s / np.maximum(n, 1), np.nan)
 
 
-# -- issue 12: the rejection/commit operating curve -------------------------------------------
+# -- the rejection/commit operating curve ----------------------------------------------------
 
 COMMIT_LEVELS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 

@@ -3,7 +3,7 @@
 Label codes: 0 = left, 1 = right, 2 = rest, -1 = unlabelled. A window is labelled by its newest
 sample, so a label span ``[a, b)`` of samples selects the windows ending there.
 
-Rest (issue 12) is labelled only when asked for (``rest_settle_s``): *clean rest* runs from
+Rest is labelled only when asked for (``rest_settle_s``): *clean rest* runs from
 ``rest_settle_s`` (default 2 s, one covariance window) after a rest marker (EEGMMIDB T0, a cue
 file's or the synthetic source's rest) to the next cue, so every window ending there holds rest
 only; for motion capture, from ``rest_settle_s`` after a movement's end to the start of the next

@@ -272,7 +272,7 @@ def _svm_grid(
     ]
 
 
-# -- issue 12: the decision policy's levels, chosen on out-of-fold probabilities ---------------
+# -- the decision policy's levels, chosen on out-of-fold probabilities ------------------------
 
 
 @dataclass(frozen=True)

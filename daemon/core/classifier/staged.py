@@ -1,6 +1,6 @@
 """Rest as a state: a rest-vs-intention stage in front of the left/right classifier.
 
-Two stages on the tangent vectors (issue 12): ``rest`` is a binary classifier of
+Two stages on the tangent vectors: ``rest`` is a binary classifier of
 intention (label 0) against rest (label 1), ``intent`` the left/right classifier trained on the
 intention windows only. Both are fitted by :func:`daemon.core.classifier.fit_classifier` and
 evaluated by the existing binary evaluators, composed here. Each stage reads the whole vector,

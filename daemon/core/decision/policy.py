@@ -112,7 +112,7 @@ class DecisionPolicy:
     def record_study(self) -> list[Side]:
         """From now on, append the study stage's per-sample label (threshold, queue, vote) to the
         returned list, whatever the policy: the evaluation scores the study's decision accuracy of
-        a model whose live policy is the evidence policy from the same run (issue 14)."""
+        a model whose live policy is the evidence policy from the same run."""
         self.study_labels = []
         return self.study_labels
 

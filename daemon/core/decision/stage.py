@@ -86,5 +86,6 @@ class DecisionStage:
         if float(np.max(proba)) > self.threshold:
             self._votes.append(int(np.argmax(proba)))
             return self._verdict(Reason.NO_MAJORITY, proba)
-        # Kept as published (issue 12): the old majority still answers "ok" below threshold.
+        # As the study published it: below the threshold no vote is added, and the majority of
+        # the queue still answers "ok".
         return self._verdict(Reason.BELOW_THRESHOLD, proba)

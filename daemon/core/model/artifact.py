@@ -10,7 +10,7 @@ Layout (``np.savez``, loaded with ``allow_pickle=False``):
   or (n_branches, n, n), one per branch, for a filter bank (``EngineConfig.branches``; older
   files have one branch and load unchanged).
 - ``clf.<name>``: classifier parameters (see ``daemon.core.classifier.PARAM_SCHEMA``).
-- ``rest.<name>`` (models with a rest stage, issue 12): the rest-vs-intention classifier's
+- ``rest.<name>`` (models with a rest stage): the rest-vs-intention classifier's
   parameters; the metadata's ``rest`` record names its kind and structure (``two_stage``).
   A model without it is binary (left/right) and gets the study's decision policy.
 
