@@ -160,7 +160,21 @@ def test_report_on_real_data(tmp_path: Path) -> None:
     assert all(0.0 < q["cv_accuracy"] < 1.0 and 0.0 < q["test_accuracy"] < 1.0 for q in prior)
     assert "## What `intentd train` chooses" in md and "| S001 | none | 0.100 |" in md
     assert "rest_stage" not in training and "self-paced" not in training["test"]
-    assert 0.5 < training["test"]["sample_accuracy"] < 1.0 and "cued" in training["test"]
+    # The report's test figures are `intentd evaluate`'s on the same model and run, to the digit.
+    ev = subprocess.run([sys.executable, "-m", "daemon", "evaluate", "--model", str(models / "S001.npz"),
+                         "--dataset", "eegmmidb", "--subject", "1", "--runs", "11", "--data-path", str(DATA),
+                         "--mode", "cued", "--json"], capture_output=True, text=True, timeout=3000)
+    assert ev.returncode == 0, ev.stderr
+    ev = json.loads(ev.stdout)
+    got = training["test"]
+    assert got["sample_accuracy"] == ev["cue_span"]["sample_accuracy"]
+    assert got["decision_accuracy"] == ev["decision_accuracy"]
+    assert got["cued"] == {k: ev[k] for k in ("directive_accuracy", "false_directives_per_min",
+                                              "directive_latency_s_median")}
+    assert 0.5 < got["sample_accuracy"] < 1.0 and 0.0 < got["cued"]["directive_accuracy"] <= 1.0
+    # The prior's weight is the best by cross-validation (its test accuracy is shown, never used).
+    best = next(q for q in prior if q["chosen"])
+    assert best["cv_accuracy"] == max(q["cv_accuracy"] for q in prior)
 
 
 def test_baselines_learn_the_rhythm(split) -> None:
