@@ -2,10 +2,10 @@
 real router process and a 2-worker daemon; 0 drops, every decision, bounded memory.
 
 One minute, not two, keeps the suite within its 10 minutes; the memory bound is halved with it
-(2.5% over the 54 s after warm-up, the leak rate the 5%-in-2-minutes bound caught; measured
-0.13% on 2026-12-18).
+(2.5% over the 54 s after warm-up, the leak rate the 5%-in-2-minutes bound caught). The run's
+figures, ``rss_growth_pct`` among them, are printed with ``pytest -m serial -s -k soak``.
 
-Four, not the issue's eight: the publisher, the router and both workers share two cores. At 8
+Four streams, not eight: the publisher, the router and both workers share two cores. At 8
 streams one CI run lost a burst of 128 samples; at 6, on the slower machine of 2026-12-15
 (about 2.7x slower per sample), one of four runs fell 10 s behind (p95 latency 10.5 s) and left
 176 samples unseen. The 1-hour 8-stream run is reported in docs/security.md."""
