@@ -83,8 +83,8 @@ def flag_rates(subject: int, data_path: str) -> dict:
     from daemon.core.adaptation import OnlinePotato
     from daemon.core.engine import batch_covariances
     from daemon.datasets import load_eegmmidb
+    from daemon.offline.fitting import fit_model, labelled_from_cues
     from daemon.offline.inject import inband_snr, inject
-    from daemon.offline.training import fit_model, labelled_from_cues
 
     model = fit_model([labelled_from_cues(load_eegmmidb(subject, [r], data_path)[0]) for r in (3, 7)],
                       default_engine()).model
@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     from threadpoolctl import threadpool_limits
 
     from daemon.datasets import load_eegmmidb
+    from daemon.offline.fitting import LabelledData, fit_model
     from daemon.offline.labelling import cue_labels
-    from daemon.offline.training import LabelledData, fit_model
 
     with threadpool_limits(1):
         engine = default_engine()

@@ -85,8 +85,8 @@ class BaselineEngine(StreamEngine):
 def make_model(path: Path, stride: int = 4) -> Model:
     """A 64-channel model: subject 1 of EEGMMIDB when present (realistic support vectors)."""
     from daemon.datasets import load_eegmmidb
+    from daemon.offline.fitting import LabelledData, fit_model
     from daemon.offline.labelling import cue_labels
-    from daemon.offline.training import LabelledData, fit_model
 
     engine = parse_config({"engine": {"features": {"train_stride": stride}}}, {}).engine
     if (SHARED / "MNE-eegbci-data").is_dir():

@@ -111,14 +111,10 @@ def subject_report(args: tuple[int, str, str, float, bool]) -> dict:
 
     from daemon.config import parse_config
     from daemon.datasets import load_eegmmidb
+    from daemon.offline.fitting import calibration_blocks, fit_model, labelled_from_cues
     from daemon.offline.inject import inject
     from daemon.offline.prior import eegmmidb_sources
-    from daemon.offline.training import (
-        calibration_blocks,
-        fit_model,
-        labelled_from_cues,
-        train_subject,
-    )
+    from daemon.offline.training import train_subject
 
     t0 = time.perf_counter()
     with threadpool_limits(1):

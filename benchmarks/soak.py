@@ -164,7 +164,7 @@ def synthetic_model(path: Path) -> Path:
     from benchmarks.tick import synthetic_eeg
     from daemon.config import parse_config
     from daemon.core.model import save_model
-    from daemon.offline.training import LabelledData, fit_model
+    from daemon.offline.fitting import LabelledData, fit_model
 
     engine = parse_config({"engine": {"features": {"train_stride": 32}}}, {}).engine
     rng = np.random.default_rng(0)

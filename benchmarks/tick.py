@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from daemon.config import parse_config  # noqa: E402
 from daemon.core.engine import StreamEngine, batch_covariances, features, regularized  # noqa: E402
 from daemon.core.model import load_model  # noqa: E402
-from daemon.offline.training import WindowSet, fit_windows  # noqa: E402
+from daemon.offline.fitting import WindowSet, fit_windows  # noqa: E402
 
 
 def synthetic_eeg(n: int, seconds: float, seed: int, mixing_seed: int | None = None) -> np.ndarray:

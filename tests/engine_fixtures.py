@@ -9,8 +9,8 @@ from threadpoolctl import threadpool_limits
 
 from daemon.config import EngineConfig, parse_config
 from daemon.datasets import Recording, load_eegmmidb
+from daemon.offline.fitting import LabelledData, TrainResult, fit_model
 from daemon.offline.labelling import cue_labels
-from daemon.offline.training import LabelledData, TrainResult, fit_model
 
 
 def labelled(rec: Recording) -> LabelledData:

@@ -19,7 +19,7 @@ from daemon.config.engine import EngineConfig
 from daemon.core.adaptation import OnlinePotato
 from daemon.core.engine import StreamEngine, adapted_batch, batch_covariances
 from daemon.core.model import load_model, save_model, with_id
-from daemon.offline.training import fit_model
+from daemon.offline.fitting import fit_model
 from tests import plain_engine_record
 from tests.test_rest_stage import rest_band_model, rest_events, rest_recording, rest_window_model
 from tests.tiny_model import synthetic, tiny_model
@@ -168,8 +168,8 @@ def trained_rest_branch_model():
     """``intentd train``'s training (train_subject, a small grid) with the rest stage's
     candidate fixed to a branch of its own (1 s shorter than the 2 s window)."""
     from daemon.offline.labelling import RestWindows
-    from daemon.offline.search import RestStageCandidate
     from daemon.offline.training import train_subject
+    from daemon.offline.windows import RestStageCandidate
     from tests.test_rest_stage import calibration_runs, small_search
 
     space, grid = small_search()

@@ -46,10 +46,10 @@ def test_pipeline_engine_runs_the_bank_and_validates_options():
 def test_selection_reads_only_the_training_recordings_and_finds_the_rhythm(monkeypatch):
     """Every covariance the selection and the final fit compute comes from the recordings
     passed in (the training runs): a held-out run cannot take part in any choice."""
-    import daemon.offline.search as search
+    import daemon.offline.windows as windows
 
     train = [cued_run(seed=3), cued_run(seed=4)]
-    seen = spy_on_windows(monkeypatch, cd, search)
+    seen = spy_on_windows(monkeypatch, cd, windows)
     st = train_selected(train, parse_config({}, {}).engine, pipelines=(NARROW, WIDE))
     assert seen == {"synthetic:3", "synthetic:4"}
     sel = st.search

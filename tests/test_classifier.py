@@ -6,8 +6,8 @@ from daemon.config import ClassifierConfig, parse_config
 from daemon.core.classifier import fit_classifier, make_evaluator
 from daemon.core.engine import StreamEngine, batch_covariances, features
 from daemon.core.features import TangentSpace
+from daemon.offline.fitting import LabelledData, fit_model, windows_of
 from daemon.offline.regions import CHANNEL_SETS, resolve
-from daemon.offline.training import LabelledData, fit_model, windows_of
 from tests.engine_fixtures import labelled, recording, trained
 
 

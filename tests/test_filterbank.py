@@ -15,8 +15,8 @@ from daemon.core.dsp import SignalChain
 from daemon.core.engine import StreamEngine, batch_covariances, degenerate, features
 from daemon.core.features import regularize
 from daemon.core.model import ArtifactError, Model, load_model, save_model, with_id
+from daemon.offline.fitting import LabelledData, fit_model
 from daemon.offline.regions import CHANNEL_SETS, select
-from daemon.offline.training import LabelledData, fit_model
 from tests.engine_fixtures import labelled, recording
 
 BANK = [[5.0, 8.0], [8.0, 12.0], [16.0, 24.0]]

@@ -34,7 +34,7 @@ def synthetic_model():
     from adapters.sources.synthetic import SyntheticEEG
     from daemon.config import parse_config
     from daemon.datasets import Recording
-    from daemon.offline.training import fit_model, labelled_from_cues
+    from daemon.offline.fitting import fit_model, labelled_from_cues
 
     gen = SyntheticEEG(seed=SEED)
     rec = gen.generate(gen.schedule.covering(0)[0].rest_onset + round(12 * 8.5 * gen.sfreq))

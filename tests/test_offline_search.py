@@ -6,11 +6,10 @@ import numpy as np
 
 from daemon.config import parse_config
 from daemon.datasets import Event, Recording
-from daemon.offline.search import (
-    SearchSpace,
+from daemon.offline.search import SearchSpace, search
+from daemon.offline.windows import (
     all_windows,
     grouped_folds,
-    search,
     split_windows,
     window_labels,
     with_dsp,
@@ -71,7 +70,8 @@ def with_rest(rec: Recording) -> Recording:
 
 
 def test_decision_search_holds_out_every_window_once_and_finds_working_levels() -> None:
-    from daemon.offline.search import PolicyGrid, all_windows, out_of_fold, search_decision
+    from daemon.offline.decision_search import PolicyGrid, out_of_fold, search_decision
+    from daemon.offline.windows import all_windows
 
     recs = [with_rest(cued_run(n_trials=12, seed=5)), with_rest(cued_run(n_trials=12, seed=6))]
     engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))
@@ -101,7 +101,7 @@ def test_the_study_threshold_is_chosen_by_its_per_trial_majority() -> None:
     0.5 while a few name the other side at 0.65: a threshold of 0.6 or more keeps only the wrong
     votes, a lower one lets the majority answer. The scores are the study's per-trial majority in
     the labelled span, and ties go to the threshold nearest the configured one (0.6)."""
-    from daemon.offline.search import OutOfFold, PolicyGrid, search_decision
+    from daemon.offline.decision_search import OutOfFold, PolicyGrid, search_decision
 
     rec = with_rest(cued_run(n_trials=8, seed=5))
     engine = with_dsp(parse_config({}, {}).engine, 320, (8.0, 30.0))

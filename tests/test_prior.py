@@ -81,7 +81,8 @@ def test_cv_takes_a_prior_that_shares_the_pattern_and_refuses_one_that_inverts_i
 
 def test_a_model_with_the_prior_runs_live_as_its_estimator(weak_subject):
     from daemon.core.engine import features, make_tangent, model_evaluator
-    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.decision_search import PolicyGrid
+    from daemon.offline.search import SearchSpace
     from daemon.offline.training import train_subject
 
     sources = {f"S{s}": [run(10 + s, 15.0, subject=f"S{s}")] for s in range(3)}
@@ -108,7 +109,7 @@ def test_a_model_with_the_prior_runs_live_as_its_estimator(weak_subject):
 
 
 def test_the_prior_serves_the_left_right_branch_of_a_model_whose_rest_stage_has_its_own_band():
-    from daemon.offline.training import fit_windows, labelled_from_cues, windows_of
+    from daemon.offline.fitting import fit_windows, labelled_from_cues, windows_of
 
     eng = engine()
     two = eng.model_copy(update={"dsp": eng.dsp.model_copy(update={"rest_band": (20.0, 32.0)})})

@@ -12,8 +12,8 @@ from daemon.core.engine import StreamEngine, features
 from daemon.core.features import TangentSpace
 from daemon.core.model import ArtifactError, RestStage, load_model, save_model, with_id
 from daemon.datasets import Event
+from daemon.offline.fitting import LabelledData, fit_model
 from daemon.offline.labelling import LEFT, NONE, REST, RIGHT, Movement, cue_labels, mocap_labels
-from daemon.offline.training import LabelledData, fit_model
 from tests.tiny_model import CHANNELS
 
 FS = 160.0
@@ -201,7 +201,7 @@ def test_rest_band_must_be_a_band_of_its_own():
 
 def test_choose_rest_band_takes_the_band_that_carries_rest():
     from daemon.datasets import Recording
-    from daemon.offline.search import choose_rest_band
+    from daemon.offline.rest_search import choose_rest_band
 
     recs = []
     for seed in (1, 2):
@@ -256,7 +256,7 @@ def test_whole_window_labels_keep_only_windows_after_their_states_onset():
 def test_the_rest_stage_learns_only_from_the_windows_its_labels_name():
     from daemon.core.classifier import fit_classifier
     from daemon.core.classifier.staged import rest_targets
-    from daemon.offline.training import WindowSet, fit_windows, windows_of, with_rest_labels
+    from daemon.offline.fitting import WindowSet, fit_windows, windows_of, with_rest_labels
 
     engine = parse_config({"engine": {"features": {"train_stride": 8}}}, {}).engine
     ws = windows_of([rest_recording()], engine)
@@ -299,7 +299,8 @@ def calibration_runs(mimic: bool = False, rest_hz: float = 11.0) -> list:
 
 def small_search(window: int = 320) -> tuple:
     """A one-point search space at ``window`` and a one-point policy grid, for train_subject."""
-    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.decision_search import PolicyGrid
+    from daemon.offline.search import SearchSpace
 
     space = SearchSpace(channel_sets=("all",), windows=(window,), bands=((5.0, 15.0),), shifts=(0.0,), Cs=(1.0,),
                         gammas=(1.0,), study_point=False)
@@ -307,14 +308,10 @@ def small_search(window: int = 320) -> tuple:
 
 
 def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
+    from daemon.offline.fitting import calibration_blocks, fit_model, labelled_from_cues
     from daemon.offline.labelling import RestWindows
-    from daemon.offline.search import RestStageCandidate
-    from daemon.offline.training import (
-        calibration_blocks,
-        fit_model,
-        labelled_from_cues,
-        train_subject,
-    )
+    from daemon.offline.training import train_subject
+    from daemon.offline.windows import RestStageCandidate
 
     recs = calibration_runs()
     space, grid = small_search()
@@ -344,7 +341,7 @@ def test_train_subject_fits_the_rest_stage_on_the_windows_cv_chooses():
 
 
 def test_policy_rank_prefers_accuracy_within_the_false_directive_limit():
-    from daemon.offline.search import PolicyCandidate, policy_rank
+    from daemon.offline.decision_search import PolicyCandidate, policy_rank
 
     def cand(acc, false):
         return PolicyCandidate(1.0, 0.3, 10.0, 0.5, 0.0, 3.0, acc, false)
@@ -403,7 +400,7 @@ def test_rest_window_is_a_window_of_its_own_on_single_branch_features():
 
 
 def test_a_rest_branch_added_to_a_one_branch_fit_equals_the_two_branch_fit():
-    from daemon.offline.training import WindowSet, fit_windows, windows_of, with_rest_branch
+    from daemon.offline.fitting import WindowSet, fit_windows, windows_of, with_rest_branch
 
     wide = rest_window_model()
     e2 = wide.model.engine
@@ -464,11 +461,12 @@ def test_every_choice_of_the_default_training_reads_only_its_training_runs(monke
     prior's other subject) only: a held-out run cannot take part in any choice."""
     import daemon.offline.prior as prior_mod
     import daemon.offline.search as search_mod
+    import daemon.offline.windows as windows_mod
     from daemon.datasets import Recording
     from daemon.offline.training import train_subject
     from tests.tiny_model import spy_on_windows
 
-    seen = spy_on_windows(monkeypatch, search_mod, prior_mod)
+    seen = spy_on_windows(monkeypatch, windows_mod, search_mod, prior_mod)
     train = calibration_runs()
     other = []
     for seed in (7, 8):
@@ -486,7 +484,7 @@ def test_the_cued_span_is_chosen_within_the_latency_budget():
     a budget the latest spans win; under the default 3 s budget no span may end later than 3 s,
     and a budget no span fits is refused."""
     from daemon.datasets import Recording
-    from daemon.offline.search import OutOfFold, PolicyGrid, search_decision
+    from daemon.offline.decision_search import OutOfFold, PolicyGrid, search_decision
 
     x, events = rest_events(n_trials=8, seed=3)
     rec = Recording(x, FS, list(CHANNELS), events, "S000", "synthetic:3")

@@ -9,7 +9,7 @@ import numpy as np
 from daemon.config import parse_config
 from daemon.core.model import Model
 from daemon.datasets import Event, Recording
-from daemon.offline.training import LabelledData, fit_model
+from daemon.offline.fitting import LabelledData, fit_model
 
 CHANNELS = ("C3", "C4", "CZ", "FC3", "FC4", "CP3", "CP4", "PZ")
 
@@ -79,10 +79,10 @@ def tiny_model(kind: str = "svm", channels: tuple[str, ...] = CHANNELS) -> Model
 def spy_on_windows(monkeypatch, *modules) -> set[str]:
     """Make each module's ``all_windows`` (the offline tools' one way to compute windows) record
     the sources of the recordings it reads, into the returned set."""
-    import daemon.offline.search as search
+    import daemon.offline.windows as windows
 
     seen: set[str] = set()
-    real = search.all_windows
+    real = windows.all_windows
 
     def spy(recordings, engine, stride):
         seen.update(r.source for r in recordings)

@@ -132,7 +132,8 @@ def calibrate_synthetic(rec, engine_cfg, out: Path, cue_offset_s: float) -> Path
     ``cue_offset_s``: the live cue (the go marker) relative to each left/right cue.
     """
     from daemon.core.model import save_model
-    from daemon.offline.search import PolicyGrid, SearchSpace
+    from daemon.offline.decision_search import PolicyGrid
+    from daemon.offline.search import SearchSpace
     from daemon.offline.training import train_subject
 
     _progress("calibration: training", 0.1)

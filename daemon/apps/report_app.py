@@ -29,12 +29,13 @@ from daemon.datasets import concatenate, load_eegmmidb
 from daemon.offline import analyses, candidates
 from daemon.offline.baselines import evaluate_baselines
 from daemon.offline.evaluation import labelled_span, score, stream_full_speed, stream_run
+from daemon.offline.fitting import calibration_blocks, fit_model, labelled_from_cues
 from daemon.offline.inputs import data_path_of, describe, eprint, parse_runs, progress_bar
 from daemon.offline.outcomes import OutcomeMode, recording_outcomes
 from daemon.offline.prior import eegmmidb_sources, prior_scores, prior_vectors
 from daemon.offline.regions import CHANNEL_SETS, REGIONS, select
 from daemon.offline.search import SearchSpace
-from daemon.offline.training import calibration_blocks, fit_model, labelled_from_cues, train_subject
+from daemon.offline.training import train_subject
 
 
 def _stride(text: str) -> int:

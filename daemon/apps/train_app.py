@@ -18,6 +18,7 @@ from daemon.config import load_config
 from daemon.core.model import save_model
 from daemon.datasets import DatasetError
 from daemon.offline.candidates import DEFAULT_PIPELINES
+from daemon.offline.decision_search import PolicyGrid
 from daemon.offline.inputs import (
     add_data_arguments,
     data_path_of,
@@ -28,7 +29,7 @@ from daemon.offline.inputs import (
     progress_bar,
 )
 from daemon.offline.prior import MAX_PRIOR_SUBJECTS, PriorError, eegmmidb_sources
-from daemon.offline.search import PolicyGrid, SearchSpace
+from daemon.offline.search import SearchSpace
 from daemon.offline.training import train_selected, train_subject
 
 

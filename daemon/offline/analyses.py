@@ -25,7 +25,7 @@ from daemon.core.classifier import fit_classifier, make_evaluator
 from daemon.core.engine import features, make_chain
 from daemon.core.features import TangentSpace
 from daemon.offline.regions import REGIONS, select
-from daemon.offline.search import all_windows, trial_blocks, window_labels, with_dsp
+from daemon.offline.windows import all_windows, trial_blocks, window_labels, with_dsp
 
 RAW_DECIMATE = 4  # raw windows keep every 4th sample (40 Hz) to bound the vector size
 

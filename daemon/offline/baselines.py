@@ -18,7 +18,7 @@ from sklearn.pipeline import make_pipeline
 from sklearn.svm import SVC
 
 from daemon.config import parse_config
-from daemon.offline.search import all_windows, window_labels, with_dsp
+from daemon.offline.windows import all_windows, grouped_folds, window_labels, with_dsp
 
 NAMES = ("ts_svm_moabb", "csp_lda", "mdm")
 
@@ -65,9 +65,7 @@ def evaluate_baselines(train: Sequence, test: Sequence, stride: int = 8) -> dict
 
 def cross_validate_baselines(recordings: Sequence, folds: int = 4, stride: int = 16) -> dict[str, list[float]]:
     """Per-fold accuracy of each baseline under the training search's contiguous-block folds
-    (:func:`daemon.offline.search.grouped_folds`) on ``recordings`` (cue span)."""
-    from daemon.offline.search import grouped_folds
-
+    (:func:`daemon.offline.windows.grouped_folds`) on ``recordings`` (cue span)."""
     xc, y, g = baseline_windows(recordings, stride)
     out: dict[str, list[float]] = {name: [] for name in NAMES}
     for tr, te in grouped_folds(y, g, folds):

@@ -3,13 +3,13 @@
 A :class:`Pipeline` is a complete, live-runnable configuration: channel set, the bands and
 windows of its filter bank (one branch = one band x one window), the derivative, the
 classifier. Its covariances come from the live path's own code
-(:func:`daemon.offline.search.all_windows` -> :func:`daemon.core.engine.batch_covariances`, a
+(:func:`daemon.offline.windows.all_windows` -> :func:`daemon.core.engine.batch_covariances`, a
 filter bank's (K, branches, n, n) stacks included), its features from the engine's tangent
 projection (:class:`daemon.core.features.filterbank.TangentBank`), its classifier from
 :mod:`daemon.core.classifier`, scored through the live evaluator.
 
 Scoring (:func:`cross_validate`): the outer folds hold out contiguous blocks of trials
-(:func:`daemon.offline.search.grouped_folds`); on each outer training side the tangent
+(:func:`daemon.offline.windows.grouped_folds`); on each outer training side the tangent
 reference is the Riemannian mean of the training windows only, and the classifier's C is
 chosen by an inner grouped block CV on the same training side (nested: the held-out block
 never chooses anything). Every pipeline is scored on the cue span of the held-out trials.
@@ -22,7 +22,7 @@ the CV noise.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -33,8 +33,10 @@ from daemon.core.classifier import fit_classifier, make_evaluator
 from daemon.core.engine import features
 from daemon.core.features import TangentSpace
 from daemon.core.features.filterbank import TangentBank
+from daemon.offline.fitting import training_reference
 from daemon.offline.regions import CHANNEL_SETS, select
-from daemon.offline.search import (
+from daemon.offline.windows import (
+    Progress,
     all_windows,
     fold_gain,
     grouped_folds,
@@ -42,9 +44,7 @@ from daemon.offline.search import (
     trial_blocks,
     window_labels,
 )
-from daemon.offline.training import training_reference
 
-Progress = Callable[[str, int, int], None]
 ClassifierKind = Literal["logreg", "svm"]
 
 Band = tuple[float, float]
@@ -164,7 +164,7 @@ def tangent_vectors(covs: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 def calibration_groups(groups: np.ndarray, n_blocks: int = 4) -> np.ndarray:
     """Blocks of consecutive trials for the SVM's Platt calibration folds, as the final fit
-    uses (:func:`daemon.offline.training.calibration_blocks`): single-trial folds can invert the sigmoid."""
+    uses (:func:`daemon.offline.fitting.calibration_blocks`): single-trial folds can invert the sigmoid."""
     return trial_blocks(groups, n_blocks)
 
 

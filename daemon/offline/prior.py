@@ -25,10 +25,11 @@ from sklearn.svm import SVC
 from daemon.config.engine import EngineConfig
 from daemon.core.engine import features
 from daemon.core.features import TangentSpace
+from daemon.datasets import DatasetError, eegmmidb_subjects, load_eegmmidb
+from daemon.offline.fitting import training_reference
 from daemon.offline.inputs import eprint
 from daemon.offline.regions import select
-from daemon.offline.search import all_windows, window_labels
-from daemon.offline.training import training_reference
+from daemon.offline.windows import all_windows, window_labels
 
 #: Relative masses of the new subject's windows against the prior's (1) that :func:`choose_prior` tries.
 PRIOR_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
@@ -142,8 +143,6 @@ def eegmmidb_sources(data_path, runs: Sequence[int], exclude: int | None = None,
     listed subject must load (its error is raised), and one equal to ``exclude`` is refused:
     the subject being trained is never its own prior.
     """
-    from daemon.datasets import DatasetError, eegmmidb_subjects, load_eegmmidb
-
     if subjects is not None:
         if exclude in subjects:
             raise PriorError(f"the prior subjects must not contain the subject being trained ({exclude})")
