@@ -9,14 +9,25 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from daemon.datasets.recording import (
+    LABELS,
+    DataNotFoundError,
+    DatasetError,
+    Event,
+    FormatError,
+    InvalidRequestError,
+    Recording,
+)
+from daemon.datasets.xdf import read_xdf
 from daemon.wire import StreamInfo
 
-LABELS = ("left", "right", "rest")
+__all__ = ["LABELS", "DataNotFoundError", "DatasetError", "Event", "FormatError", "InvalidRequestError", "Recording",
+           "concatenate", "eegmmidb_path", "eegmmidb_subjects", "load_eegmmidb", "load_file", "load_npz",
+           "recording_description", "recording_from_raw", "save_npz"]
 
 #: EEGMMIDB runs whose T1/T2 mean left fist / right fist (executed: 3, 7, 11; imagined: 4, 8, 12).
 EEGMMIDB_LR_RUNS = frozenset({3, 4, 7, 8, 11, 12})
@@ -24,131 +35,6 @@ EEGMMIDB_MAPPING = {"T0": "rest", "T1": "left", "T2": "right"}
 EEGMMIDB_SUBJECTS = range(1, 110)
 _EEGMMIDB_DIR = Path("MNE-eegbci-data", "files", "eegmmidb", "1.0.0")
 _NPZ_FORMAT = "intentd.recording.v1"
-
-
-class DatasetError(Exception):
-    """Base class of every error raised by this module."""
-
-
-class DataNotFoundError(DatasetError, FileNotFoundError):
-    """A data directory, subject, run or file that is not on disk."""
-
-
-class InvalidRequestError(DatasetError, ValueError):
-    """A request that cannot be satisfied whatever is on disk (e.g. a run without left/right)."""
-
-
-class FormatError(DatasetError, ValueError):
-    """A file that exists but is not a valid recording."""
-
-
-@dataclass(frozen=True)
-class Event:
-    """A labelled period of a recording.
-
-    Parameters
-    ----------
-    onset : int
-        Index of the first sample of the event.
-    duration : int
-        Length in samples (0 for an instantaneous event).
-    label : str
-        ``"left"``, ``"right"``, ``"rest"`` or any other label of the file's mapping.
-    """
-
-    onset: int
-    duration: int
-    label: str
-
-    def __post_init__(self) -> None:
-        if self.onset < 0 or self.duration < 0:
-            raise ValueError(f"event onset/duration must be >= 0, got {self.onset}/{self.duration}")
-        if not self.label:
-            raise ValueError("event label must be non-empty")
-
-
-@dataclass(frozen=True, eq=False)
-class Recording:
-    """A continuous multichannel EEG recording with labelled events.
-
-    Parameters
-    ----------
-    data : ndarray, shape (n_samples, n_channels)
-        Samples in microvolts, float64.
-    sfreq : float
-        Sampling rate in Hz.
-    channels : list of str
-        Channel names in column order (10-10 names where the source allows it).
-    events : list of Event
-        Labelled periods, sorted by onset.
-    subject : str
-        Subject identifier, e.g. ``"S001"`` (may be empty).
-    source : str
-        Where the data came from, e.g. ``"eegmmidb:S001R03"``.
-    """
-
-    data: np.ndarray
-    sfreq: float
-    channels: list[str]
-    events: list[Event] = field(default_factory=list)
-    subject: str = ""
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        data = np.asarray(self.data, dtype=np.float64)
-        if data.ndim != 2 or data.shape[0] < 1 or data.shape[1] < 1:
-            raise FormatError(f"data must be (n_samples >= 1, n_channels >= 1), got {data.shape}")
-        if len(self.channels) != data.shape[1]:
-            raise FormatError(f"{len(self.channels)} channel names for {data.shape[1]} columns")
-        if len(set(self.channels)) != len(self.channels):
-            raise FormatError("channel names must be unique")
-        if not (np.isfinite(self.sfreq) and self.sfreq > 0):
-            raise FormatError(f"sfreq must be a positive number, got {self.sfreq}")
-        for ev in self.events:
-            if ev.onset >= data.shape[0]:
-                raise FormatError(f"event {ev} starts after the last sample ({data.shape[0]})")
-        object.__setattr__(self, "data", data)
-        object.__setattr__(self, "sfreq", float(self.sfreq))
-        object.__setattr__(self, "channels", list(self.channels))
-        object.__setattr__(self, "events", sorted(self.events, key=lambda e: e.onset))
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.data.shape[0])
-
-    @property
-    def n_channels(self) -> int:
-        return int(self.data.shape[1])
-
-    @property
-    def duration(self) -> float:
-        """Length in seconds."""
-        return self.n_samples / self.sfreq
-
-    def crop(self, start: int = 0, stop: int | None = None) -> Recording:
-        """Samples ``start:stop`` with the events that start inside, onsets shifted.
-
-        Parameters
-        ----------
-        start, stop : int
-            Sample indices (``stop`` exclusive, None for the end).
-
-        Returns
-        -------
-        Recording
-            A new recording; durations of events running past ``stop`` are clipped.
-        """
-        stop = self.n_samples if stop is None else min(stop, self.n_samples)
-        if not 0 <= start < stop:
-            raise InvalidRequestError(f"empty crop [{start}, {stop}) of {self.n_samples} samples")
-        events = [
-            Event(e.onset - start, min(e.duration, stop - e.onset), e.label)
-            for e in self.events
-            if start <= e.onset < stop
-        ]
-        return Recording(
-            self.data[start:stop], self.sfreq, self.channels, events, self.subject, self.source
-        )
 
 
 def eegmmidb_path(data_path: str | Path, subject: int, run: int) -> Path:
@@ -283,8 +169,6 @@ def load_file(
     if not mapping or any(not str(v) for v in mapping.values()):
         raise InvalidRequestError("mapping must map annotation descriptions to non-empty labels")
     if path.suffix.lower() == ".xdf":
-        from daemon.datasets.xdf import read_xdf  # imports datasets: a top-level import would cycle
-
         loaded = read_xdf(path, mapping, stream=xdf_stream, resample=xdf_resample, subject=subject)
         for note in loaded.notes if on_note else ():
             on_note(note)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.datasets import (
+from daemon.datasets.recording import (
     DataNotFoundError,
     Event,
     FormatError,
