@@ -34,9 +34,10 @@ from daemon.offline.windows import all_windows, window_labels
 #: Relative masses of the new subject's windows against the prior's (1) that :func:`choose_prior` tries.
 PRIOR_WEIGHTS: tuple[float, ...] = (1.0, 3.0)
 PRIOR_CS: tuple[float, ...] = (0.1, 1.0, 10.0)
-PRIOR_STRIDE = 16  # windows of a source run are read every 16 samples, then thinned to the budget
-#: Left/right windows of the whole prior, shared evenly by its subjects: the pooled SVM's size (and
-#: so the prior's share of the training time) stays the same however many subjects there are.
+PRIOR_STRIDE = 64  # every 64th window of a source run: ~300 left/right windows per subject
+#: Left/right windows of the whole prior at most, shared evenly by its subjects: past ten subjects
+#: each gives fewer, so the pooled SVM's size (and the prior's share of the training time) stays
+#: the same however many subjects there are.
 PRIOR_WINDOWS = 3000
 MAX_PRIOR_SUBJECTS = 32  # bounds the time that reading a large data folder costs (~1 s a subject)
 
@@ -104,8 +105,8 @@ def prior_vectors(sources: Sequence[Sequence], names: Sequence[str], engine: Eng
 
     ``channels`` are the new subject's channels in the model's order (each source must have them);
     ``engine`` gives band, window and derivative; ``shift`` the label span (as the model's).
-    Each subject gives ``budget // len(sources)`` of its left/right windows (read every
-    ``stride``-th sample), evenly spaced in time, re-centred at their Riemannian mean.
+    Each subject gives its left/right windows (every ``stride``-th sample), at most
+    ``budget // len(sources)`` of them (evenly spaced in time), re-centred at their Riemannian mean.
     Only single-branch tangent features are supported.
     """
     if len(engine.branches) > 1:

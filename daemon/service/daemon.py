@@ -43,7 +43,7 @@ from daemon.bus import (
     query_to_loop,
 )
 from daemon.config import ConfigError, IntentdConfig, load_config
-from daemon.core.decision import cue_kind
+from daemon.core.decision import Mode, cue_kind
 from daemon.core.engine import StreamEngine
 from daemon.service.membership import Membership, watch
 from daemon.service.models import ModelRegistry
@@ -294,7 +294,7 @@ class IntentService:
 
     def _on_marker(self, item: Received) -> None:
         """Cued mode: a go/left/right marker of a served stream becomes ``engine.cue(label, t)``."""
-        if self.cfg.engine.decision.mode != "cued":
+        if self.cfg.engine.decision.mode != Mode.CUED:
             return
         routed = self._routed(item, Marker, "marker", "marker")
         if routed is None:
