@@ -343,7 +343,6 @@ def model_registry_target(data: bytes) -> str:
     return "ok" if model is not None else "rejected:model"
 
 
-_MONITOR = None
 MONITOR_KEYS = {  # leaf -> (key, template of a valid message, or None for an EEG chunk)
     "eeg": ("intentd/s01/eeg", None),
     "info": ("intentd/s01/info", EXAMPLES["info"][1]),
@@ -364,15 +363,13 @@ MONITOR_KEYS = {  # leaf -> (key, template of a valid message, or None for an EE
 def monitor_target(data: bytes) -> str:
     """Every key the monitor reads through ``MonitorState.ingest``, then the page's view: the
     ingest never raises, and the view always encodes as strict JSON (no NaN) for the browser."""
-    global _MONITOR
     from daemon.config.monitor import MonitorConfig
     from daemon.monitor.state import MonitorState
     from daemon.wire import encode_chunk
 
-    if _MONITOR is None:
-        _MONITOR = MonitorState(MonitorConfig(quality_window_s=0.5, max_streams=4))
-        _MONITOR.ingest(*MONITOR_KEYS["info"][:1], json.dumps(EXAMPLES["info"][1]).encode())
-    state = _MONITOR
+    # A new state per input (the stream described), so that an outcome depends on its input alone.
+    state = MonitorState(MonitorConfig(quality_window_s=0.5, max_streams=4))
+    state.ingest(*MONITOR_KEYS["info"][:1], json.dumps(EXAMPLES["info"][1]).encode())
     b = Bytes(data)
     leaf = list(MONITOR_KEYS)[b.byte() % len(MONITOR_KEYS)]
     key, template = MONITOR_KEYS[leaf]

@@ -136,6 +136,21 @@ def test_a_gap_inside_the_window_marks_every_channel():
     assert set(state.snapshot(11.0)["streams"]["s1"]["quality"]["states"]) == {"nan"}
 
 
+def test_a_signalling_nan_in_a_chunk_marks_its_channel_and_warns_nothing():
+    """A float32 signalling NaN (as a broken amplifier driver may send) is a NaN sample for the
+    quality check; casting it must not raise numpy's invalid-value warning (an error here)."""
+    state = MonitorState(MonitorConfig(quality_window_s=1.0))
+    payload, desc = info_payload()
+    state.ingest("intentd/s1/info", payload, received=0.0)
+    x = eeg(160).astype(np.float32)
+    x.view(np.uint32)[40, CHANNELS.index("C4")] = 0x7F800001  # exponent all ones, quiet bit clear
+    assert np.isnan(x[40, CHANNELS.index("C4")])
+    assert state.ingest("intentd/s1/eeg", encode_chunk(x, 0, 0.0, desc), received=1.0) == "ok"
+    state.tick(1.5)
+    states = dict(zip(CHANNELS, state.snapshot(1.5)["streams"]["s1"]["quality"]["states"], strict=True))
+    assert states["C4"] == "nan" and states["C3"] == "ok"
+
+
 def test_the_calibration_of_a_stream_is_shown():
     state = fed_state()
     msg = {"version": 1, "type": "calibration", "stream": "s1", "state": "done", "trials_done": 40, "trials": 40,

@@ -234,7 +234,11 @@ class MonitorState:
             view.lost_samples += missing
             self._write(view, np.full((min(missing, len(view.buffer)), chunk.n_channels), np.nan))
         view.expected_seq = chunk.seq + chunk.n_samples
-        self._write(view, chunk.data.astype(np.float64) * info.to_microvolts)
+        # A signalling NaN or an out-of-range value becomes a NaN or inf row, which the quality
+        # check marks; numpy's warning about it would say nothing the page does not show.
+        with np.errstate(invalid="ignore", over="ignore"):
+            rows = chunk.data.astype(np.float64) * info.to_microvolts
+        self._write(view, rows)
         view.dirty = True
         return Outcome.OK
 
