@@ -6,10 +6,12 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import signal
+import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -110,6 +112,20 @@ def query_replies(session, key: str, timeout: float = 10.0) -> list[bytes]:
         if time.monotonic() > deadline:
             raise AssertionError(f"no reply to a query on {key!r} within {timeout} s")
         time.sleep(0.05)
+
+
+def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 10.0) -> None:
+    """SIGTERM every process first (so they shut down side by side), then wait for each; one
+    that has not exited after ``timeout`` seconds is killed."""
+    procs = list(procs)
+    for p in procs:
+        p.send_signal(signal.SIGTERM)  # a no-op for a process that has exited
+    for p in procs:
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 def start_bridge(run: Callable[[], object], ready: threading.Event) -> tuple[threading.Thread, dict]:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import yaml
 from daemon.bus import open_session
 from daemon.config import BusConfig
 from daemon.core.model import load_model
+from tests.conftest import stop_processes
 
 pytestmark = pytest.mark.serial  # three processes on a paced source, with deadlines
 
@@ -119,14 +119,7 @@ def test_calibrate_writes_a_model_the_running_daemon_serves(tmp_path, endpoint):
         for k in ours.params:
             np.testing.assert_array_equal(ours.params[k], theirs.params[k])
     finally:
-        for p in procs:
-            p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(procs)
         for s in subs:
             s.undeclare()
         client.close()

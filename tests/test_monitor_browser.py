@@ -18,7 +18,7 @@ import yaml
 
 from daemon.core.model import save_model
 from tests.browser import chromium_missing, headless_chromium
-from tests.conftest import free_port
+from tests.conftest import free_port, stop_processes
 
 pytestmark = pytest.mark.serial  # five processes and a browser, with deadlines of seconds
 
@@ -103,15 +103,7 @@ def system(tmp_path, endpoint):
     try:
         yield path, procs, logs
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(procs.values())
 
 
 def test_the_page_shows_stream_decoder_directives_robot_and_quality(system, tmp_path):
