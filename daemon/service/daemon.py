@@ -503,8 +503,8 @@ class IntentService:
         """Serve ``name`` with the model its files give now; a file that does not load is refused
         (logged, and the stream's status says why) and the model in service stays."""
         sess = slot.session
-        self._model_stamps[name] = self._model_stamp(name, sess.info.subject if sess.info else "", registry)
-        model, reason = registry.resolve(name, sess.info.subject if sess.info else "")
+        self._model_stamps[name] = self._model_stamp(name, sess.subject, registry)
+        model, reason = registry.resolve(name, sess.subject)
         if model is None:
             if sess.model is None:  # nothing in service: the stream stays in error, saying why
                 sess.error = reason
@@ -534,8 +534,7 @@ class IntentService:
         for name, slot in list(self.streams.items()):
             if slot.handing_over:
                 continue
-            sess = slot.session
-            if self._model_stamp(name, sess.info.subject if sess.info else "") == self._model_stamps.get(name):
+            if self._model_stamp(name, slot.session.subject) == self._model_stamps.get(name):
                 continue
             ok = self._swap_model(name, slot, self.models, "file change")
             self.model_swaps["ok" if ok else "refused"] += 1

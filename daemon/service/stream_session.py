@@ -93,6 +93,11 @@ class StreamSession:
         self._t_ref: tuple[int, float] | None = None  # (seq, t0) of the last chunk used
 
     # -- description and model -------------------------------------------------------------
+    @property
+    def subject(self) -> str:
+        """The described stream's subject, which may name its model file ("" before a description)."""
+        return self.info.subject if self.info is not None else ""
+
     def on_info(self, info: StreamInfo) -> None:
         """A (new) description: rebuild the channel map and engine when it changed.
 
